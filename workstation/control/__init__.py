@@ -1,0 +1,1 @@
+"""Control: constraint rows, the fixed-shape QP, one controller step, docking, trajectories."""

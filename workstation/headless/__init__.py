@@ -1,0 +1,1 @@
+"""Headless simulation: scenario files and the closed-loop run against the plant snake."""

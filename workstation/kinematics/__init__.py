@@ -1,0 +1,1 @@
+"""Kinematics: UR5 DH model, the snake (fitted model and physical plant), the coupled robot."""

@@ -1,0 +1,177 @@
+"""UR5 kinematics from its standard Denavit-Hartenberg parameters.
+
+Frames (see ``docs/conventions.md``): ``world`` is the UR5 base frame of the DH model (z up,
+the frame the UR controller calls ``base``); frame ``i`` (1..6) is the DH frame attached to
+link ``i``; frame 6 is the tool flange (``tool0`` in the URDF). Standard DH, one link:
+
+    T_{i-1,i} = Rot_z(theta_i) · Trans_z(d_i) · Trans_x(a_i) · Rot_x(alpha_i)
+
+so joint ``i`` rotates about the z axis of frame ``i-1``. The geometric Jacobian of a point
+``p`` fixed to link 6 has columns ``[z_{i-1} × (p − o_{i-1}); z_{i-1}]`` (brief §3, report
+eq. 2). Everything is in SI units: metres and radians.
+
+The hot path (``axes_and_flange``) uses scalar ``math`` instead of small numpy products: on
+this machine that is ~4× faster for a 6-link chain (architecture doc, performance budget).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+#: UR5 DH parameters (UR's published values; report table 1 rounds them).
+D_M = (0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823)
+A_M = (0.0, -0.425, -0.39225, 0.0, 0.0, 0.0)
+ALPHA_RAD = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
+# Exact sines and cosines of alpha (avoid the 6e-17 of cos(pi/2)).
+_SA = (1.0, 0.0, 0.0, 1.0, -1.0, 0.0)
+_CA = (0.0, 1.0, 1.0, 0.0, 0.0, 1.0)
+
+#: Joint position limits [rad]. The controller's UR5 allows ±2π on every joint; the elbow is
+#: limited to ±π as in the URDF (self-collision of the forearm with the upper arm).
+Q_MIN_RAD = np.array([-2 * math.pi, -2 * math.pi, -math.pi, -2 * math.pi, -2 * math.pi, -2 * math.pi])
+Q_MAX_RAD = -Q_MIN_RAD
+#: Hardware joint speed limits [rad/s] (UR5 data sheet: 180 °/s on every joint).
+QD_MAX_RAD_S = np.full(6, math.pi)
+
+JOINT_NAMES = (
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "elbow_joint",
+    "wrist_1_joint",
+    "wrist_2_joint",
+    "wrist_3_joint",
+)
+
+
+def dh_transform(theta: float, d: float, a: float, alpha: float) -> FloatArray:
+    """One standard DH link transform ``T_{i-1,i}``. Shape (4, 4)."""
+    ct, st = math.cos(theta), math.sin(theta)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    return np.array(
+        [
+            [ct, -st * ca, st * sa, a * ct],
+            [st, ct * ca, -ct * sa, a * st],
+            [0.0, sa, ca, d],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def fk_all(q: FloatArray) -> FloatArray:
+    """Poses of every DH frame in the world: ``Ts_world_frame[i] = T_world_i`` for i = 0..6.
+
+    Args:
+        q: joint angles [rad]. Shape (6,).
+    Returns:
+        Shape (7, 4, 4); index 0 is the identity (world = frame 0), index 6 the flange.
+    """
+    q = np.asarray(q, dtype=float)
+    if q.shape != (6,):
+        raise ValueError(f"q must have shape (6,), got {q.shape}")
+    out = np.empty((7, 4, 4))
+    out[0] = np.eye(4)
+    for i in range(6):
+        out[i + 1] = out[i] @ dh_transform(q[i], D_M[i], A_M[i], ALPHA_RAD[i])
+    return out
+
+
+def fk_flange(q: FloatArray) -> FloatArray:
+    """``T_world_flange`` (DH frame 6). Shape (4, 4)."""
+    return fk_all(q)[6]
+
+
+@dataclass(frozen=True, slots=True)
+class ArmKinematics:
+    """What the controller needs of the arm at one configuration.
+
+    Attributes:
+        z: joint axes in the world, ``z[i]`` = z axis of frame i (axis of joint i+1). Shape (6, 3).
+        o: points on those axes, ``o[i]`` = origin of frame i [m]. Shape (6, 3).
+        R: ``R_world_flange``. Shape (3, 3).
+        p: flange origin in the world [m]. Shape (3,).
+    """
+
+    z: FloatArray
+    o: FloatArray
+    R: FloatArray
+    p: FloatArray
+
+    def point_jacobian(self, p_world: FloatArray) -> FloatArray:
+        """Linear-velocity Jacobian of a point fixed to link 6: ``J[:, i] = z_i × (p − o_i)``.
+
+        Args:
+            p_world: the point's current position in the world [m]. Shape (3,).
+        Returns:
+            Shape (3, 6) [m/rad].
+        """
+        d = p_world - self.o
+        z = self.z
+        # z × d written out: np.cross costs ~50 µs a call here, this ~5 µs.
+        return np.array(
+            [
+                z[:, 1] * d[:, 2] - z[:, 2] * d[:, 1],
+                z[:, 2] * d[:, 0] - z[:, 0] * d[:, 2],
+                z[:, 0] * d[:, 1] - z[:, 1] * d[:, 0],
+            ]
+        )
+
+    def geometric_jacobian(self, p_world: FloatArray) -> FloatArray:
+        """6×6 geometric Jacobian ``[J_v; J_ω]`` of a point fixed to link 6. Shape (6, 6)."""
+        return np.vstack([self.point_jacobian(p_world), self.z.T])
+
+
+def axes_and_flange(q: FloatArray) -> ArmKinematics:
+    """Forward kinematics in the form the Jacobians need (scalar fast path).
+
+    Args:
+        q: joint angles [rad]. Shape (6,).
+    """
+    # R = R_world_{i}, p = o_i, accumulated link by link in plain floats.
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px = py = pz = 0.0
+    zs = [0.0] * 18
+    os_ = [0.0] * 18
+    for i in range(6):
+        zs[3 * i] = r02
+        zs[3 * i + 1] = r12
+        zs[3 * i + 2] = r22
+        os_[3 * i] = px
+        os_[3 * i + 1] = py
+        os_[3 * i + 2] = pz
+        th = float(q[i])
+        ct = math.cos(th)
+        st = math.sin(th)
+        ca = _CA[i]
+        sa = _SA[i]
+        d = D_M[i]
+        a = A_M[i]
+        # Link rotation columns: x = (ct, st, 0), y = (-st ca, ct ca, sa), z = (st sa, -ct sa, ca)
+        yx, yy, yz = -st * ca, ct * ca, sa
+        zx, zy, zz = st * sa, -ct * sa, ca
+        # Translation of the link in frame i: (a ct, a st, d)
+        tx, ty, tz = a * ct, a * st, d
+        px += r00 * tx + r01 * ty + r02 * tz
+        py += r10 * tx + r11 * ty + r12 * tz
+        pz += r20 * tx + r21 * ty + r22 * tz
+        n00 = r00 * ct + r01 * st
+        n10 = r10 * ct + r11 * st
+        n20 = r20 * ct + r21 * st
+        n01 = r00 * yx + r01 * yy + r02 * yz
+        n11 = r10 * yx + r11 * yy + r12 * yz
+        n21 = r20 * yx + r21 * yy + r22 * yz
+        n02 = r00 * zx + r01 * zy + r02 * zz
+        n12 = r10 * zx + r11 * zy + r12 * zz
+        n22 = r20 * zx + r21 * zy + r22 * zz
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = n00, n01, n02, n10, n11, n12, n20, n21, n22
+    return ArmKinematics(
+        z=np.array(zs).reshape(6, 3),
+        o=np.array(os_).reshape(6, 3),
+        R=np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]]),
+        p=np.array([px, py, pz]),
+    )
