@@ -76,9 +76,11 @@ class SnakeModel:
             raise SnakeModelError(f"q_max_m must be > 0, got {self.q_max_m}")
         n = len(self.beta_m) - 1
         # Binomial-weighted coefficients, precomputed for the hot path.
-        object.__setattr__(self, "_w", tuple(math.comb(n, k) * b for k, b in enumerate(self.beta_m)))
+        w = tuple(math.comb(n, k) * b for k, b in enumerate(self.beta_m))
         dbeta = [self.beta_m[k + 1] - self.beta_m[k] for k in range(n)]
-        object.__setattr__(self, "_dw", tuple(n * math.comb(n - 1, k) * d for k, d in enumerate(dbeta)))
+        dw = tuple(n * math.comb(n - 1, k) * d for k, d in enumerate(dbeta))
+        object.__setattr__(self, "_w", w)
+        object.__setattr__(self, "_dw", dw)
 
     @property
     def order(self) -> int:
@@ -144,6 +146,8 @@ class SnakeModel:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SnakeModel:
+        if not isinstance(data, dict):
+            raise SnakeModelError(f"snake model must be a JSON object, got {type(data).__name__}")
         if data.get("model") != MODEL_KIND:
             raise SnakeModelError(f"model: expected {MODEL_KIND!r}, got {data.get('model')!r}")
         try:
@@ -172,8 +176,10 @@ class SnakeModel:
             data = json.loads(Path(path).read_text())
         except FileNotFoundError:
             raise SnakeModelError(f"snake model file not found: {path}") from None
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise SnakeModelError(f"snake model {path} is not valid JSON: {exc}") from None
+        except OSError as exc:
+            raise SnakeModelError(f"cannot read snake model {path}: {exc}") from None
         return cls.from_dict(data)
 
 
