@@ -19,10 +19,11 @@ to SI (m, rad/m) for the model. The pipeline:
 3. Joint refinement of all parameters on the x and z residuals.
 
 The order ``n`` is chosen by K-fold cross-validation over ``n = 2..8``: the held-out error is
-the RMS 3-D tip distance on the left-out samples. Let ``n*`` be the order with the smallest
-held-out mean squared error; the chosen ``n`` is the smallest order whose per-sample squared
-held-out errors are not worse than those of ``n*`` by more than one standard error of the
-paired difference ("within noise of the best").
+the RMS 3-D tip distance on the left-out samples. Per fold, stage 2 runs once (on ``p_x`` of
+the richest order) and seeds stages 1 + 3 for every candidate order. Let ``n*`` be the order
+with the smallest held-out mean squared error; the chosen ``n`` is the smallest order whose
+per-sample squared held-out errors are not worse than those of ``n*`` by more than one
+standard error of the paired difference ("within noise of the best").
 
 Residuals are reported as the 3-D distance between the fitted model tip ``(p_x, 0, p_z)`` and
 the measured tip, in mm.
