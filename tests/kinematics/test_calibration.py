@@ -114,9 +114,7 @@ GOOD_ROWS = [f"{q:.6g},0.5,0.01,0.0,0.03" for q in np.linspace(0.0, Q_MAX, 30)]
         ("empty", "no header"),
     ],
 )
-def test_calibrate_main_bad_input(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], case: str, needle: str
-) -> None:
+def test_calibrate_main_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str], case: str, needle: str) -> None:
     header = "q_sdm_m,l_hat,tip_x_m,tip_y_m,tip_z_m"
     path = tmp_path / f"{case}.csv"
     if case == "missing_column":

@@ -53,9 +53,7 @@ def test_statics_equations_hold(plant: SnakePlant) -> None:
     t0 = plant.cable_tension(q)
     phi = np.concatenate([[0.0], np.cumsum(theta)[:-1]])
     tension = t0 * np.exp(-p.friction_coeff_per_rad * phi)
-    np.testing.assert_allclose(
-        plant.joint_stiffness_nm_per_rad * theta, p.cable_offset_m * tension, rtol=1e-12
-    )
+    np.testing.assert_allclose(plant.joint_stiffness_nm_per_rad * theta, p.cable_offset_m * tension, rtol=1e-12)
     take_up = p.cable_offset_m * theta.sum() + t0 / p.cable_stiffness_n_per_m
     assert take_up == pytest.approx(q, abs=1e-12)
 

@@ -122,9 +122,7 @@ def test_jacobians_match_finite_differences(q: np.ndarray, p6: np.ndarray) -> No
         np.testing.assert_allclose(J[3:, i], _vee(W), atol=1e-8)
 
 
-@pytest.mark.parametrize(
-    "bad", [np.zeros(5), np.zeros(7), np.zeros((6, 1)), np.zeros((2, 6)), np.float64(0.0)]
-)
+@pytest.mark.parametrize("bad", [np.zeros(5), np.zeros(7), np.zeros((6, 1)), np.zeros((2, 6)), np.float64(0.0)])
 def test_fk_all_rejects_bad_shape(bad: np.ndarray) -> None:
     with pytest.raises(ValueError, match="shape"):
         fk_all(bad)
@@ -161,18 +159,10 @@ def test_fixed_transforms_match_urdf_file(urdf) -> None:
     T_root_base = urdf.get_transform(urdf_model.URDF_DH_BASE_LINK, root)
     T_root_baselink = urdf.get_transform("base_link", root)
     T_wrist3_tool0 = urdf.get_transform(urdf_model.URDF_FLANGE_LINK, urdf_model.URDF_WRIST3_LINK)
-    np.testing.assert_allclose(
-        T_root_base @ urdf_model.T_BASE_WORLD, urdf_model.T_URDFROOT_WORLD, atol=1e-10
-    )
-    np.testing.assert_allclose(
-        T_root_baselink @ urdf_model.T_BASELINK_WORLD, urdf_model.T_URDFROOT_WORLD, atol=1e-10
-    )
-    np.testing.assert_allclose(
-        T_wrist3_tool0 @ urdf_model.T_TOOL0_FLANGE, urdf_model.T_WRIST3_FLANGE, atol=1e-10
-    )
-    np.testing.assert_allclose(
-        urdf_model.T_world_urdfroot() @ urdf_model.T_URDFROOT_WORLD, np.eye(4), atol=1e-15
-    )
+    np.testing.assert_allclose(T_root_base @ urdf_model.T_BASE_WORLD, urdf_model.T_URDFROOT_WORLD, atol=1e-10)
+    np.testing.assert_allclose(T_root_baselink @ urdf_model.T_BASELINK_WORLD, urdf_model.T_URDFROOT_WORLD, atol=1e-10)
+    np.testing.assert_allclose(T_wrist3_tool0 @ urdf_model.T_TOOL0_FLANGE, urdf_model.T_WRIST3_FLANGE, atol=1e-10)
+    np.testing.assert_allclose(urdf_model.T_world_urdfroot() @ urdf_model.T_URDFROOT_WORLD, np.eye(4), atol=1e-15)
 
 
 def test_dh_to_urdf_cfg_is_identity() -> None:

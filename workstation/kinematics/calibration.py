@@ -100,9 +100,7 @@ class FitReport:
 
 
 # -- data ----------------------------------------------------------------------------------------
-def load_characterization(
-    csv_path: str | Path, q_max_m: float = Q_SDM_MAX_M
-) -> CharacterizationData:
+def load_characterization(csv_path: str | Path, q_max_m: float = Q_SDM_MAX_M) -> CharacterizationData:
     """Read and validate a characterization CSV.
 
     Raises:
@@ -116,27 +114,19 @@ def load_characterization(
         raise CharacterizationError(f"data file not found: {path}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise CharacterizationError(f"cannot read data file {path}: {exc}") from None
-    lines = [
-        (i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip() and line[0] != "#"
-    ]
+    lines = [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip() and line[0] != "#"]
     if not lines:
-        raise CharacterizationError(
-            f"{path}: no header line (expected {','.join(REQUIRED_COLUMNS)})"
-        )
+        raise CharacterizationError(f"{path}: no header line (expected {','.join(REQUIRED_COLUMNS)})")
     rows = list(csv.reader([line for _, line in lines]))
     header = [h.strip() for h in rows[0]]
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
-        raise CharacterizationError(
-            f"{path}: missing column(s) {', '.join(missing)} (header: {','.join(header)})"
-        )
+        raise CharacterizationError(f"{path}: missing column(s) {', '.join(missing)} (header: {','.join(header)})")
     index = [header.index(c) for c in REQUIRED_COLUMNS]
     values = np.empty((len(rows) - 1, len(REQUIRED_COLUMNS)))
     for r, (row, (line_no, _)) in enumerate(zip(rows[1:], lines[1:], strict=True)):
         if len(row) != len(header):
-            raise CharacterizationError(
-                f"{path}:{line_no}: expected {len(header)} fields, got {len(row)}"
-            )
+            raise CharacterizationError(f"{path}:{line_no}: expected {len(header)} fields, got {len(row)}")
         for j, col in enumerate(index):
             cell = row[col].strip()
             try:
@@ -145,14 +135,10 @@ def load_characterization(
                 v = math.nan
             if not math.isfinite(v):
                 name = REQUIRED_COLUMNS[j]
-                raise CharacterizationError(
-                    f"{path}:{line_no}: column {name} is not a finite number: {cell!r}"
-                )
+                raise CharacterizationError(f"{path}:{line_no}: column {name} is not a finite number: {cell!r}")
             values[r, j] = v
     if values.shape[0] < MIN_ROWS:
-        raise CharacterizationError(
-            f"{path}: only {values.shape[0]} data rows, need at least {MIN_ROWS}"
-        )
+        raise CharacterizationError(f"{path}: only {values.shape[0]} data rows, need at least {MIN_ROWS}")
     q = values[:, 0]
     if q.min() < -_Q_TOL_M or q.max() > q_max_m + _Q_TOL_M:
         raise CharacterizationError(
@@ -410,9 +396,7 @@ def fit_data(
     }
     model = SnakeModel(
         beta_m=tuple(float(b) * 1e-3 for b in beta),
-        sines=tuple(
-            (float(a) * 1e-3, float(b) * 1e3, float(c)) for a, b, c in sines.reshape(-1, 3)
-        ),
+        sines=tuple((float(a) * 1e-3, float(b) * 1e3, float(c)) for a, b, c in sines.reshape(-1, 3)),
         q_max_m=q_max_m,
         length_m=length_m,
         meta=meta,
@@ -438,8 +422,7 @@ def format_report(report: FitReport) -> str:
         lines.append(f"{n:>3}  {v:>18.4f}{mark}")
     lines.append(f"samples: {report.n_samples}   chosen n: {report.order}")
     lines.append(
-        f"fit residual (3-D tip distance): RMS {report.rms_residual_mm:.4f} mm, "
-        f"max {report.max_residual_mm:.4f} mm"
+        f"fit residual (3-D tip distance): RMS {report.rms_residual_mm:.4f} mm, max {report.max_residual_mm:.4f} mm"
     )
     return "\n".join(lines)
 

@@ -152,9 +152,7 @@ class SnakeModel:
             raise SnakeModelError(f"model: expected {MODEL_KIND!r}, got {data.get('model')!r}")
         try:
             beta = tuple(float(v) for v in data["beta_m"])
-            sines = tuple(
-                (float(s["a_m"]), float(s["b_rad_per_m"]), float(s["c_rad"])) for s in data["sines"]
-            )
+            sines = tuple((float(s["a_m"]), float(s["b_rad_per_m"]), float(s["c_rad"])) for s in data["sines"])
             return cls(
                 beta_m=beta,
                 sines=sines,

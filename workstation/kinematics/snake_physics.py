@@ -104,9 +104,7 @@ class PlantParams:
         if not (math.isfinite(mu) and mu >= 0):
             raise ValueError(f"friction_coeff_per_rad must be finite and >= 0, got {mu!r}")
         if not (math.isfinite(self.stiffness_gradient) and abs(self.stiffness_gradient) < 2.0):
-            raise ValueError(
-                f"stiffness_gradient must be finite with |g| < 2, got {self.stiffness_gradient!r}"
-            )
+            raise ValueError(f"stiffness_gradient must be finite with |g| < 2, got {self.stiffness_gradient!r}")
 
 
 def _rot_y(angle_rad: float, origin: tuple[float, float, float]) -> FloatArray:
@@ -139,8 +137,7 @@ class SnakePlant:
         #: Joint stiffness k_i [N·m/rad]. Shape (N,).
         self.joint_stiffness_nm_per_rad = np.array(
             [
-                params.joint_stiffness_mean_nm_per_rad
-                * (1.0 + params.stiffness_gradient * (s / params.length_m - 0.5))
+                params.joint_stiffness_mean_nm_per_rad * (1.0 + params.stiffness_gradient * (s / params.length_m - 0.5))
                 for s in self.joint_arc_m
             ]
         )

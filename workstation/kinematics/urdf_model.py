@@ -39,9 +39,7 @@ FloatArray = NDArray[np.float64]
 #: Distribution (PyPI name) that ships the URDF and its meshes.
 DISTRIBUTION = "example-robot-data"
 #: Where the URDF sits below the distribution's install root (``site-packages``).
-URDF_RELPATH = Path(
-    "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
-)
+URDF_RELPATH = Path("cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf")
 
 #: Root link of the URDF tree (named ``world`` in the file; *not* our DH ``world``).
 URDF_ROOT_LINK = "world"
@@ -240,9 +238,7 @@ def mesh_filenames(urdf: yourdfpy.URDF, collision: bool = False) -> list[str]:
     return names
 
 
-def load_ur5_urdf(
-    load_meshes: bool = False, *, load_collision_meshes: bool = False
-) -> yourdfpy.URDF:
+def load_ur5_urdf(load_meshes: bool = False, *, load_collision_meshes: bool = False) -> yourdfpy.URDF:
     """Load the UR5 URDF with yourdfpy, mesh paths resolved.
 
     Args:

@@ -1,0 +1,44 @@
+"""The ``workstation`` command: ``simulate`` and ``calibrate`` (``serve`` arrives with the scene)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SEED_SCENARIO = REPO_ROOT / "assets" / "scenarios" / "seed_lesion.json"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="workstation", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    sim = sub.add_parser("simulate", help="run a scenario headless against the simulated plant snake")
+    sim.add_argument(
+        "scenario",
+        nargs="?",
+        default=str(SEED_SCENARIO),
+        help="scenario JSON (default: the seed lesion)",
+    )
+    sim.add_argument("--out", default=None, help="write frames.csv and summary.json into this folder")
+    cal = sub.add_parser("calibrate", help="fit the snake model to characterization data")
+    cal.add_argument("data", help="characterization CSV (q_sdm_m, l_hat, tip_x_m, tip_y_m, tip_z_m)")
+    cal.add_argument("--out", required=True, help="model JSON to write")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "simulate":
+        from workstation.headless.simulate import main_simulate
+
+        return main_simulate(args.scenario, args.out)
+    if args.command == "calibrate":
+        from workstation.kinematics.calibration import calibrate_main
+
+        return calibrate_main(args.data, args.out)
+    return 2  # pragma: no cover - argparse rejects unknown commands
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,20 @@
+"""Constraints of the control QP, each owning its rows (see ``base`` for the contract)."""
+
+from workstation.control.constraints.base import Box, Rows, StepContext
+from workstation.control.constraints.entry_cone import EntryCone
+from workstation.control.constraints.limits import PositionLimits, VelocityLimits
+from workstation.control.constraints.rcm import RcmPolygon
+from workstation.control.constraints.shaft_range import ShaftRange
+from workstation.control.constraints.tip_speed import TipSpeed
+
+__all__ = [
+    "Box",
+    "EntryCone",
+    "PositionLimits",
+    "RcmPolygon",
+    "Rows",
+    "ShaftRange",
+    "StepContext",
+    "TipSpeed",
+    "VelocityLimits",
+]

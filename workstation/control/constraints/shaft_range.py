@@ -1,0 +1,32 @@
+"""The RCM stays on the straight shaft: not on the flexible part, not on the actuation unit.
+
+With ``s`` the arc length of the closest shaft point from the shaft start (0 = end of the
+actuation unit, ``L_shaft`` = snake base) and ``∂s/∂q`` from ``coupled.closest_point``:
+
+    s_lo − s ≤ (∂s/∂q) Δq ≤ s_hi − s,    s_lo = margin,  s_hi = L_shaft − margin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from workstation.control.constraints.base import Rows, StepContext, relax_hi, relax_lo
+
+
+class ShaftRange:
+    name = "shaft_range"
+    n_rows = 1
+
+    def __init__(self, shaft_len_m: float, margin_m: float) -> None:
+        if not (margin_m >= 0 and 2 * margin_m < shaft_len_m):
+            raise ValueError(f"shaft margin {margin_m} m must be ≥ 0 and leave room on a {shaft_len_m} m shaft")
+        self.s_lo = margin_m
+        self.s_hi = shaft_len_m - margin_m
+
+    def rows(self, ctx: StepContext) -> Rows:
+        s = ctx.closest.s
+        return Rows(
+            G=ctx.closest.ds_dq[None, :],
+            lo=np.atleast_1d(relax_lo(self.s_lo - s)),
+            hi=np.atleast_1d(relax_hi(self.s_hi - s)),
+        )

@@ -1,0 +1,281 @@
+"""One control step: FK → Jacobians → constraint rows → QP (piqp) → Δq (brief §4).
+
+Per period, for ``k = 1..K`` re-linearizations (default K = 1, the report's scheme):
+
+1. ``p_tip(q_k)``, ``J_tip(q_k)`` of the fitted model, the closest shaft point to the RCM.
+2. ``Δpos = p_target − p_tip(q_k)``.
+3. ``Δq_k = argmin ‖J Δq − Δpos‖² + ‖W Δq‖²`` s.t. every constraint's rows and boxes.
+4. ``q_{k+1} = q_k + Δq_k``.
+
+Velocity and tip-speed budgets are counted from the start of the period, so K > 1 refines the
+linearization without moving faster. If any solve fails, the whole step holds: ``q_next = q``
+and the result says why (a failed or infeasible solve never moves the robot).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from workstation.control.constraints import (
+    EntryCone,
+    PositionLimits,
+    RcmPolygon,
+    ShaftRange,
+    StepContext,
+    TipSpeed,
+    VelocityLimits,
+)
+from workstation.control.constraints.base import BoxConstraint, RowConstraint
+from workstation.control.constraints.rcm import perpendicular_basis, reference_direction
+from workstation.control.qp import PiqpSolver, QpProblem, QpStatus
+from workstation.kinematics import ur5
+from workstation.kinematics.coupled import CoupledRobot, CoupledState
+
+FloatArray = NDArray[np.float64]
+
+
+class ControllerError(ValueError):
+    """Invalid controller settings or inputs."""
+
+
+def _default_weights() -> tuple[float, ...]:
+    return (1e-3,) * 7
+
+
+def _default_joint_speeds() -> tuple[float, ...]:
+    return (1.0,) * 6
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Tunable parameters of the controller (SI units).
+
+    Attributes:
+        eps_m: RCM tolerance ε, the allowed distance of the shaft axis from the RCM point.
+        polygon_sides: m, sides of the RCM polygon (inscribed in the ε circle).
+        weights: diagonal of W, 6 joints [m/rad] then the cable [m/m].
+        relinearizations: K, QP solves per control period.
+        tip_speed_max_m_s: tip speed limit.
+        joint_speed_max_rad_s: UR5 joint speed limits (≤ the hardware's 180 °/s).
+        cable_speed_max_m_s: cable speed limit.
+        entry_cone_deg: largest tilt of the shaft from the entry axis.
+        rcm_centering_weight: w_c of the secondary task ``w_c ‖E (c + J_c Δq − r)‖²`` that keeps
+            the shaft centered in the hole (E: the two directions ⟂ the shaft); the ε polygon
+            stays the hard bound. 1 mm of RCM offset costs like w_c mm of tip error.
+    """
+
+    eps_m: float = 1e-3
+    polygon_sides: int = 16
+    weights: tuple[float, ...] = field(default_factory=_default_weights)
+    relinearizations: int = 1
+    tip_speed_max_m_s: float = 0.02
+    joint_speed_max_rad_s: tuple[float, ...] = field(default_factory=_default_joint_speeds)
+    cable_speed_max_m_s: float = 0.005
+    entry_cone_deg: float = 45.0
+    rcm_centering_weight: float = 0.1
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> ControllerError:
+            return ControllerError(f"controller.{name}: {why}")
+
+        if not (math.isfinite(self.eps_m) and 1e-5 <= self.eps_m <= 5e-3):
+            raise bad("eps_m", f"must be in [1e-5, 5e-3] m, got {self.eps_m}")
+        if not (isinstance(self.polygon_sides, int) and 3 <= self.polygon_sides <= 64):
+            raise bad("polygon_sides", f"must be an integer in [3, 64], got {self.polygon_sides!r}")
+        w = np.asarray(self.weights, dtype=float)
+        if w.shape != (7,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise bad("weights", f"need 7 finite non-negative numbers, got {self.weights}")
+        if not (isinstance(self.relinearizations, int) and 1 <= self.relinearizations <= 5):
+            raise bad("relinearizations", f"must be an integer in [1, 5], got {self.relinearizations!r}")
+        if not (math.isfinite(self.tip_speed_max_m_s) and 0 < self.tip_speed_max_m_s <= 0.1):
+            raise bad("tip_speed_max_m_s", f"must be in (0, 0.1] m/s, got {self.tip_speed_max_m_s}")
+        js = np.asarray(self.joint_speed_max_rad_s, dtype=float)
+        if js.shape != (6,) or not np.all(np.isfinite(js)) or np.any(js <= 0) or np.any(js > ur5.QD_MAX_RAD_S):
+            raise bad(
+                "joint_speed_max_rad_s",
+                f"need 6 speeds in (0, π] rad/s, got {self.joint_speed_max_rad_s}",
+            )
+        if not (math.isfinite(self.cable_speed_max_m_s) and 0 < self.cable_speed_max_m_s <= 0.05):
+            raise bad("cable_speed_max_m_s", f"must be in (0, 0.05] m/s, got {self.cable_speed_max_m_s}")
+        if not (math.isfinite(self.entry_cone_deg) and 5 <= self.entry_cone_deg <= 80):
+            raise bad("entry_cone_deg", f"must be in [5, 80] degrees, got {self.entry_cone_deg}")
+        if not (math.isfinite(self.rcm_centering_weight) and 0 <= self.rcm_centering_weight <= 10):
+            raise bad("rcm_centering_weight", f"must be in [0, 10], got {self.rcm_centering_weight}")
+
+
+@dataclass(frozen=True, slots=True)
+class StepResult:
+    """Outcome of one control step.
+
+    Attributes:
+        q_next: configuration to command (equals the input ``q`` unless ``status`` is solved).
+        dq: the applied step. Shape (7,).
+        status: solver status of the step (the first failing solve if any failed).
+        message: why the step held, empty when solved.
+        solve_us: time spent inside the QP solver(s) [µs].
+        step_us: wall time of the whole step [µs].
+        iterations: piqp iterations summed over re-linearizations.
+    """
+
+    q_next: FloatArray
+    dq: FloatArray
+    status: QpStatus
+    message: str
+    solve_us: float
+    step_us: float
+    iterations: int
+
+    @property
+    def ok(self) -> bool:
+        return self.status is QpStatus.SOLVED
+
+
+class Controller:
+    """The RCM-constrained differential-IK controller of the coupled robot.
+
+    Args:
+        robot: coupled kinematics (knows the fitted snake model only).
+        rcm_m: the RCM point ``r`` in the world [m]. Shape (3,).
+        entry_axis: the entry's axis into the body (normalized here). Shape (3,).
+        settings: tunables.
+    """
+
+    def __init__(
+        self,
+        robot: CoupledRobot,
+        rcm_m: Sequence[float] | FloatArray,
+        entry_axis: Sequence[float] | FloatArray,
+        settings: ControllerSettings | None = None,
+    ) -> None:
+        self.robot = robot
+        self.settings = settings or ControllerSettings()
+        self.set_entry(rcm_m, entry_axis)
+        s = self.settings
+        tool = robot.tool
+        q_min = np.append(ur5.Q_MIN_RAD, 0.0)
+        q_max = np.append(ur5.Q_MAX_RAD, robot.snake.q_max_m)
+        self.row_constraints: list[RowConstraint] = [
+            RcmPolygon(s.eps_m, s.polygon_sides),
+            ShaftRange(tool.shaft_len_m, tool.shaft_margin_m),
+            EntryCone(math.radians(s.entry_cone_deg)),
+            TipSpeed(s.tip_speed_max_m_s),
+        ]
+        self.box_constraints: list[BoxConstraint] = [
+            PositionLimits(q_min, q_max),
+            VelocityLimits(np.append(s.joint_speed_max_rad_s, s.cable_speed_max_m_s)),
+        ]
+        self.n_rows = sum(c.n_rows for c in self.row_constraints)
+        self.W = np.asarray(s.weights, dtype=float)
+        self.solver = PiqpSolver(7, self.n_rows)
+
+    def set_entry(self, rcm_m: Sequence[float] | FloatArray, entry_axis: Sequence[float] | FloatArray) -> None:
+        r = np.asarray(rcm_m, dtype=float)
+        n = np.asarray(entry_axis, dtype=float)
+        if r.shape != (3,) or not np.all(np.isfinite(r)):
+            raise ControllerError(f"rcm_m must be 3 finite numbers [m], got {rcm_m}")
+        norm = float(np.linalg.norm(n)) if n.shape == (3,) else 0.0
+        if not (math.isfinite(norm) and norm > 1e-9):
+            raise ControllerError(f"entry_axis must be a non-zero finite 3-vector, got {entry_axis}")
+        self.rcm_m = r
+        self.entry_axis = n / norm
+        self._m_ref = reference_direction(self.entry_axis)
+
+    def build(
+        self,
+        q: FloatArray,
+        q_start: FloatArray,
+        tip_start: FloatArray,
+        target_m: FloatArray,
+        dt_s: float,
+        st: CoupledState | None = None,
+    ) -> tuple[QpProblem, StepContext]:
+        """The QP at linearization point ``q`` (no solve); ``st`` = kinematics at ``q`` if known."""
+        if st is None:
+            st = self.robot.evaluate(q)
+        cp = self.robot.closest_point(st, self.rcm_m)
+        ctx = StepContext(
+            q=q,
+            q_start=q_start,
+            tip_start_m=tip_start,
+            dt_s=dt_s,
+            state=st,
+            closest=cp,
+            rcm_m=self.rcm_m,
+            entry_axis=self.entry_axis,
+        )
+        rows = [c.rows(ctx) for c in self.row_constraints]
+        G = np.vstack([r.G for r in rows])
+        lo = np.concatenate([r.lo for r in rows])
+        hi = np.concatenate([r.hi for r in rows])
+        x_lo = np.full(7, -np.inf)
+        x_hi = np.full(7, np.inf)
+        for c in self.box_constraints:
+            b = c.box(ctx)
+            x_lo = np.maximum(x_lo, b.lo)
+            x_hi = np.minimum(x_hi, b.hi)
+        # Tasks: the tip (3 rows), then the RCM centering (2 rows, weighted).
+        wc = self.settings.rcm_centering_weight
+        e1, e2 = perpendicular_basis(st.axis, self._m_ref)
+        E = np.vstack([e1, e2])
+        J = np.vstack([st.J_tip, wc * (E @ cp.J_c)])
+        d = np.concatenate([target_m - st.p_tip, wc * (E @ cp.u)])
+        prob = QpProblem(J=J, dpos=d, W=self.W, G=G, lo=lo, hi=hi, x_lo=x_lo, x_hi=x_hi)
+        return prob, ctx
+
+    def step(self, q: FloatArray, target_m: FloatArray, dt_s: float) -> StepResult:
+        """One control period from ``q`` toward the tip target ``target_m`` [m] (world)."""
+        t0 = time.perf_counter()
+        q0 = np.asarray(q, dtype=float)
+        target = np.asarray(target_m, dtype=float)
+        if q0.shape != (7,) or target.shape != (3,) or not (np.all(np.isfinite(q0)) and np.all(np.isfinite(target))):
+            return self._hold(q0, QpStatus.INVALID, "q must be 7 and the target 3 finite numbers", t0)
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            return self._hold(q0, QpStatus.INVALID, f"dt must be a positive period [s], got {dt_s}", t0)
+        st = self.robot.evaluate(q0)
+        tip_start = st.p_tip
+        qk = q0
+        solve_us = 0.0
+        iters = 0
+        for k in range(self.settings.relinearizations):
+            prob, _ctx = self.build(qk, q0, tip_start, target, dt_s, st if k == 0 else None)
+            res = self.solver.solve(prob)
+            solve_us += res.solve_us
+            iters += res.iterations
+            if not res.ok:
+                return self._hold(q0, res.status, res.message, t0, solve_us, iters)
+            qk = qk + res.dq
+        return StepResult(
+            q_next=qk,
+            dq=qk - q0,
+            status=QpStatus.SOLVED,
+            message="",
+            solve_us=solve_us,
+            step_us=(time.perf_counter() - t0) * 1e6,
+            iterations=iters,
+        )
+
+    def _hold(
+        self,
+        q: FloatArray,
+        status: QpStatus,
+        message: str,
+        t0: float,
+        solve_us: float = 0.0,
+        iters: int = 0,
+    ) -> StepResult:
+        q_safe = q if q.shape == (7,) else np.zeros(7)
+        return StepResult(
+            q_next=q_safe.copy(),
+            dq=np.zeros(7),
+            status=status,
+            message=message,
+            solve_us=solve_us,
+            step_us=(time.perf_counter() - t0) * 1e6,
+            iterations=iters,
+        )

@@ -1,0 +1,194 @@
+"""The control QP and its fixed-shape piqp solver.
+
+The problem (report eq. 7, with ``Δpos = desired − actual``, brief §4):
+
+    Δq* = argmin ‖J Δq − Δpos‖² + ‖W Δq‖²
+          s.t.  lo ≤ G Δq ≤ hi,   x_lo ≤ Δq ≤ x_hi
+
+is built in SI units (``QpProblem``) apart from being solved (style: build apart from solving,
+so it can be tested without a solver). ``PiqpSolver`` then solves it in *millimetres*: with
+``x = 1000 Δq`` (mrad, mm of cable) the objective reads ``‖J x − Δpos_mm‖² + ‖W x‖²`` and the
+rows ``G x ≤ 1000 h``. In SI the cost is ~1e-6 and piqp's default tolerances stop ~10 % of a
+step short of the optimum (architecture doc); in mm the solution is accurate to ~1e-9 mm.
+
+piqp solves ``min ½ xᵀ P x + cᵀ x`` with ``P = 2 (JᵀJ + WᵀW)``, ``c = −2 Jᵀ Δpos``. The solver is
+set up once for a shape (n = 7 variables, k rows) and ``update``\\d every frame.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import piqp
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+#: Scale from SI (m, rad) to the solver's units (mm, mrad).
+SCALE = 1000.0
+
+
+class QpStatus(enum.StrEnum):
+    SOLVED = "solved"
+    INFEASIBLE = "infeasible"
+    MAX_ITER = "max_iter"
+    NUMERICS = "numerics"
+    INVALID = "invalid"
+
+
+@dataclass(frozen=True, slots=True)
+class QpProblem:
+    """One frame's QP in SI units.
+
+    Attributes:
+        J: stacked task Jacobian; rows 0–2 the tip position, further rows weighted secondary
+            tasks. Shape (t, n) [m/rad, m/m].
+        dpos: desired task displacement, rows 0–2 the tip's ``Δpos`` [m]. Shape (t,).
+        W: diagonal of the weight matrix. Shape (n,) [m/rad, m/m]: a weight w on a joint makes
+            1 rad of its motion cost as much as w metres of tip error.
+        G, lo, hi: rows ``lo ≤ G Δq ≤ hi``. Shapes (k, n), (k,), (k,); ±inf allowed in lo/hi.
+        x_lo, x_hi: step bounds. Shape (n,) each.
+    """
+
+    J: FloatArray
+    dpos: FloatArray
+    W: FloatArray
+    G: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+    x_lo: FloatArray
+    x_hi: FloatArray
+
+    @property
+    def n(self) -> int:
+        return self.J.shape[1]
+
+    @property
+    def k(self) -> int:
+        return self.G.shape[0]
+
+    def objective(self, dq: FloatArray) -> float:
+        """``‖J Δq − Δpos‖² + ‖W Δq‖²`` [m²]."""
+        e = self.J @ dq - self.dpos
+        w = self.W * dq
+        return float(e @ e + w @ w)
+
+    def max_violation(self, dq: FloatArray) -> float:
+        """Largest violation of any row or bound by ``dq`` [SI units of the row]."""
+        g = self.G @ dq
+        v = np.concatenate((self.lo - g, g - self.hi, self.x_lo - dq, dq - self.x_hi))
+        return max(float(v.max()), 0.0)
+
+    def scaled(
+        self,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``(P, c, G, h_l, h_u, x_l, x_u)`` in the solver's units (mm, mrad), Fortran order."""
+        # piqp takes ±inf bounds as "unbounded".
+        J = self.J
+        P = 2.0 * (J.T @ J) + np.diag(2.0 * self.W * self.W)
+        c = -2.0 * SCALE * (self.dpos @ J)
+        return (
+            np.asfortranarray(P),
+            c,
+            np.asfortranarray(self.G),
+            self.lo * SCALE,
+            self.hi * SCALE,
+            self.x_lo * SCALE,
+            self.x_hi * SCALE,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class QpResult:
+    """Outcome of one solve. ``dq`` is all zeros unless ``status`` is SOLVED."""
+
+    status: QpStatus
+    dq: FloatArray
+    iterations: int
+    solve_us: float
+    message: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status is QpStatus.SOLVED
+
+
+_STATUS = {
+    piqp.PIQP_SOLVED: QpStatus.SOLVED,
+    piqp.PIQP_PRIMAL_INFEASIBLE: QpStatus.INFEASIBLE,
+    piqp.PIQP_DUAL_INFEASIBLE: QpStatus.INFEASIBLE,
+    piqp.PIQP_MAX_ITER_REACHED: QpStatus.MAX_ITER,
+    piqp.PIQP_NUMERICS: QpStatus.NUMERICS,
+}
+
+
+class PiqpSolver:
+    """piqp's dense solver kept at one problem shape: ``setup`` once, ``update`` per frame.
+
+    Args:
+        n: number of variables.
+        k: number of rows in G.
+        max_iter: iteration cap; a capped solve is reported, never applied.
+        feasibility_tol_m: a "solved" answer whose rows are violated by more than this [m or
+            rad] is rejected as NUMERICS.
+    """
+
+    def __init__(self, n: int, k: int, max_iter: int = 60, feasibility_tol_m: float = 1e-7) -> None:
+        self.n = n
+        self.k = k
+        self.feasibility_tol_m = feasibility_tol_m
+        self._max_iter = max_iter
+        self._solver: piqp.DenseSolver | None = None
+
+    def _new_solver(self) -> piqp.DenseSolver:
+        s = piqp.DenseSolver()
+        s.settings.max_iter = self._max_iter
+        s.settings.eps_abs = 1e-9
+        s.settings.eps_rel = 1e-10
+        s.settings.verbose = False
+        return s
+
+    def solve(self, prob: QpProblem) -> QpResult:
+        t0 = time.perf_counter()
+        zero = np.zeros(self.n)
+        if prob.n != self.n or prob.k != self.k:
+            return QpResult(
+                QpStatus.INVALID,
+                zero,
+                0,
+                0.0,
+                f"problem shape (n={prob.n}, k={prob.k}) differs from the solver's (n={self.n}, k={self.k})",
+            )
+        P, c, G, h_l, h_u, x_l, x_u = prob.scaled()
+        if not (np.isfinite(P.sum()) and np.isfinite(c.sum()) and np.isfinite(G.sum())):
+            return QpResult(QpStatus.INVALID, zero, 0, 0.0, "non-finite Jacobian or target in the QP")
+        if (h_l > h_u).any() or (x_l > x_u).any() or np.isnan(h_l.sum() + h_u.sum() + x_l.sum() + x_u.sum()):
+            return QpResult(
+                QpStatus.INFEASIBLE,
+                zero,
+                0,
+                0.0,
+                "a constraint's lower bound exceeds its upper bound",
+            )
+        if self._solver is None:
+            self._solver = self._new_solver()
+            self._solver.setup(P, c, None, None, G, h_l, h_u, x_l, x_u)
+        else:
+            self._solver.update(P=P, c=c, G=G, h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u)
+        status = _STATUS.get(self._solver.solve(), QpStatus.NUMERICS)
+        res = self._solver.result
+        iters = int(res.info.iter)
+        elapsed = (time.perf_counter() - t0) * 1e6
+        if status is not QpStatus.SOLVED:
+            # Start afresh next frame: a solver that failed may carry bad internal state.
+            self._solver = None
+            return QpResult(status, zero, iters, elapsed, f"piqp: {status.value}")
+        dq = np.array(res.x) / SCALE
+        viol = prob.max_violation(dq)
+        if not np.isfinite(viol) or viol > self.feasibility_tol_m:
+            self._solver = None
+            return QpResult(QpStatus.NUMERICS, zero, iters, elapsed, f"solution violates a row by {viol:.3g}")
+        return QpResult(QpStatus.SOLVED, dq, iters, elapsed)
