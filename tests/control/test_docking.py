@@ -1,0 +1,105 @@
+"""Docking: the straight shaft through the entry, the snake straight, within joint limits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from workstation.control.docking import DockingError, dock
+from workstation.kinematics import ur5
+from workstation.kinematics.coupled import CoupledRobot
+from workstation.kinematics.snake import load_default
+
+ROBOT = CoupledRobot(load_default())
+
+
+def _assert_docked(robot: CoupledRobot, q: np.ndarray, r: np.ndarray, n: np.ndarray, insertion: float) -> None:
+    assert q.shape == (7,)
+    assert q[6] == 0.0
+    assert np.all(q[:6] >= ur5.Q_MIN_RAD) and np.all(q[:6] <= ur5.Q_MAX_RAD)
+    st = robot.state(q)
+    assert np.linalg.norm(st.p_snakebase - (r + insertion * n)) <= 1e-9
+    assert np.linalg.norm(st.axis - n) <= 1e-8
+    # So the RCM point is on the shaft axis, ``insertion`` before the snake base.
+    cp = robot.closest_point(st, r)
+    assert cp.distance_m <= 1e-9
+    assert cp.s == pytest.approx(robot.tool.shaft_len_m - insertion, abs=1e-9)
+    # Straight snake: the tip is on the shaft axis beyond the base, up to the fitted model's error at
+    # q_sdm = 0 (its p_x(0) is ~20 µm, not 0).
+    assert np.linalg.norm(np.cross(st.p_tip - st.p_snakebase, n)) <= 1e-4
+    assert float((st.p_tip - st.p_snakebase) @ n) > 0.03
+
+
+def test_dock_on_the_seed_entry(seed) -> None:
+    res = seed.docked
+    _assert_docked(seed.robot, res.q, seed.r, seed.n, seed.insertion_m)
+    assert res.position_error_m <= 1e-9
+    assert res.axis_error_rad <= 1e-8
+    assert res.score >= 0.05
+
+
+def _random_entries(count: int, rng_seed: int = 2024) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Entries 0.35–0.65 m from the base z axis, 5 cm below to 25 cm above the base, axes within
+    35° of straight down (uniform on the spherical cap)."""
+    rng = np.random.default_rng(rng_seed)
+    out = []
+    for _ in range(count):
+        rad, phi, h = rng.uniform(0.35, 0.65), rng.uniform(-math.pi, math.pi), rng.uniform(-0.05, 0.25)
+        c = rng.uniform(math.cos(math.radians(35)), 1.0)
+        az = rng.uniform(-math.pi, math.pi)
+        s = math.sqrt(1 - c * c)
+        out.append(
+            (
+                np.array([rad * math.cos(phi), rad * math.sin(phi), h]),
+                np.array([s * math.cos(az), s * math.sin(az), -c]),
+            )
+        )
+    return out
+
+
+def test_random_entries_mostly_dock() -> None:
+    # Docking takes 1–2 s per entry; 8 entries keep the suite fast. (Over 80 entries of this
+    # distribution, 78 docked.)
+    entries = _random_entries(8)
+    docked = 0
+    failures = []
+    for r, n in entries:
+        try:
+            res = dock(ROBOT, r, n, 0.04)
+        except DockingError as exc:
+            assert str(exc) and "\n" not in str(exc)
+            failures.append(str(exc))
+            continue
+        docked += 1
+        _assert_docked(ROBOT, res.q, r, n, 0.04)
+    assert docked / len(entries) >= 0.7, failures
+
+
+def test_out_of_reach_entry_is_rejected_with_a_reason() -> None:
+    with pytest.raises(DockingError, match="out of reach") as info:
+        dock(ROBOT, np.array([1.5, 0.0, 0.1]), np.array([0.0, 0.0, -1.0]), 0.04)
+    assert "[1.5, 0.0, 0.1]" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("point", "axis"),
+    [
+        ([0.45, 0.1, 0.1], [0.0, 0.0, 0.0]),
+        ([0.45, 0.1, 0.1], [np.nan, 0.0, -1.0]),
+        ([0.45, 0.1, 0.1], [0.0, np.inf, -1.0]),
+        ([np.nan, 0.1, 0.1], [0.0, 0.0, -1.0]),
+        ([0.45, 0.1], [0.0, 0.0, -1.0]),
+        ([0.45, 0.1, 0.1], [0.0, -1.0]),
+    ],
+)
+def test_bad_entry_raises(point, axis) -> None:
+    with pytest.raises(DockingError, match="entry"):
+        dock(ROBOT, np.array(point), np.array(axis), 0.04)
+
+
+@pytest.mark.parametrize("insertion", [0.0, 0.004, 0.076, 0.2, -0.01, math.nan])
+def test_insertion_outside_the_shaft_range_raises(seed, insertion: float) -> None:
+    with pytest.raises(DockingError, match="insertion"):
+        dock(seed.robot, seed.r, seed.n, insertion)
