@@ -5,8 +5,8 @@ tip position is recorded in the snake base frame. Here the "real" snake is the
 pseudo-rigid-body plant (``workstation.kinematics.snake_physics``), and the tracker adds
 independent Gaussian noise of ``σ = 0.1 mm`` (1σ) in x, y and z.
 
-Samples: ``q_sdm`` on a uniform sweep of ``[0, q_max]`` (default 400 points, endpoints
-included). Every row also carries the normalized string length
+Samples: ``q_sdm`` on a Chebyshev-Lobatto sweep of ``[0, q_max]`` (denser near the ends,
+default 1000 points, endpoints included). Every row also carries the normalized string length
 ``l_hat = 1 − q_sdm / (2 · q_max)`` (brief §3). The RNG seed is fixed, so the output is
 reproducible bit for bit.
 
@@ -33,7 +33,7 @@ from workstation.kinematics.snake_physics import PlantParams, SnakePlant  # noqa
 
 COLUMNS = ("q_sdm_m", "l_hat", "tip_x_m", "tip_y_m", "tip_z_m")
 DEFAULT_OUT = Path(__file__).resolve().parent / "characterization.csv"
-DEFAULT_SAMPLES = 400
+DEFAULT_SAMPLES = 1000
 DEFAULT_NOISE_M = 1e-4
 DEFAULT_SEED = 20140501
 
@@ -59,7 +59,9 @@ def generate(
     plant = plant if plant is not None else SnakePlant()
     q_max = plant.params.q_max_m
     rng = np.random.default_rng(seed)
-    q = np.linspace(0.0, q_max, n_samples)
+    # Chebyshev-Lobatto spacing: denser near both ends of the range, where a polynomial fit
+    # is least constrained (a lab would dwell longer at the ends of the sweep for the same reason).
+    q = 0.5 * q_max * (1.0 - np.cos(np.linspace(0.0, np.pi, n_samples)))
     tips = np.array([plant.tip(float(v)) for v in q])
     measured = tips + rng.normal(0.0, noise_m, size=tips.shape)
     l_hat = 1.0 - q / (2.0 * q_max)

@@ -18,6 +18,13 @@ from workstation.control.constraints import (
     TipSpeed,
     VelocityLimits,
 )
+from workstation.control.constraints.rcm import (
+    LINEARIZATION_MARGIN,
+    RECOVERY_PER_STEP,
+    perpendicular_basis,
+    reference_direction,
+)
+from workstation.control.constraints.tip_speed import LINEARIZATION_MARGIN as TIP_MARGIN
 from workstation.control.controller import Controller
 from workstation.kinematics import ur5
 from workstation.kinematics.coupled import ToolGeometry
@@ -26,6 +33,9 @@ TOOL = ToolGeometry()
 Q_MIN = np.append(ur5.Q_MIN_RAD, 0.0)
 Q_MAX = np.append(ur5.Q_MAX_RAD, 0.009)
 DT = 0.008
+#: The most a constraint may demand of a state that is already outside it, per step [m]:
+#: 1 % of ε = 1 mm for the RCM polygon, 1 µm for the shaft range.
+RECOVERY_M = RECOVERY_PER_STEP * 1e-3 + 1e-15
 
 
 def make_ctx(seed, q, rcm=None, q_start=None, tip_start=None, dt=DT, entry_axis=None) -> StepContext:
@@ -42,6 +52,7 @@ def make_ctx(seed, q, rcm=None, q_start=None, tip_start=None, dt=DT, entry_axis=
         closest=robot.closest_point(st_, r),
         rcm_m=r,
         entry_axis=seed.n if entry_axis is None else entry_axis,
+        E=perpendicular_basis(st_.axis, reference_direction(seed.n if entry_axis is None else entry_axis)),
     )
 
 
@@ -95,8 +106,9 @@ def test_shapes_fixed_and_zero_step_feasible(seed, s: dict) -> None:
         assert rows.lo.shape == (c.n_rows,) and rows.hi.shape == (c.n_rows,), c.name
         assert np.all(np.isfinite(rows.G)), c.name
         assert not np.any(np.isnan(rows.lo)) and not np.any(np.isnan(rows.hi)), c.name
-        # Δq = 0 satisfies every row: a constraint never demands a jump.
-        assert np.all(rows.lo <= 0.0) and np.all(rows.hi >= 0.0), (c.name, rows.lo, rows.hi)
+        # A constraint never demands a jump: Δq = 0 satisfies every row, except that a state
+        # already outside the RCM polygon or the shaft range must creep back by ≤ RECOVERY_M.
+        assert np.all(rows.lo <= RECOVERY_M) and np.all(rows.hi >= -RECOVERY_M), (c.name, rows.lo, rows.hi)
     for b in (PositionLimits(Q_MIN, Q_MAX), VelocityLimits(np.append(np.ones(6), 0.005))):
         box = b.box(ctx)
         assert box.lo.shape == (7,) and box.hi.shape == (7,)
@@ -110,7 +122,7 @@ def test_controller_problem_admits_zero_step(seed, s: dict) -> None:
     ctx = _ctx_from(seed, s)
     prob, _ = ctrl.build(ctx.q, ctx.q_start, ctx.tip_start_m, ctx.state.p_tip, ctx.dt_s)
     assert prob.G.shape == (ctrl.n_rows, 7)
-    assert prob.max_violation(np.zeros(7)) <= 1e-15
+    assert prob.max_violation(np.zeros(7)) <= RECOVERY_M
 
 
 # ---------------------------------------------------------------------------------------------
@@ -121,9 +133,11 @@ def test_controller_problem_admits_zero_step(seed, s: dict) -> None:
 def test_polygon_is_inscribed_in_the_eps_circle(seed, m: int) -> None:
     eps = 1e-3
     rc = RcmPolygon(eps, m)
-    assert rc.apothem_m == pytest.approx(eps * math.cos(math.pi / m), rel=1e-15)
+    # Inscribed in the circle of radius (1 − margin) ε: the margin absorbs the linearization error.
+    inner = (1 - LINEARIZATION_MARGIN) * eps
+    assert rc.apothem_m == pytest.approx(inner * math.cos(math.pi / m), rel=1e-15)
     a = seed.robot.evaluate(seed.q).axis
-    V = rc.normals(a, seed.n)
+    V = rc.normals(perpendicular_basis(a, reference_direction(seed.n)))
     assert V.shape == (rc.n_rows, 3)
     assert np.allclose(np.linalg.norm(V, axis=1), 1.0, atol=1e-15)
     assert np.allclose(V @ a, 0.0, atol=1e-15)
@@ -137,7 +151,7 @@ def test_polygon_is_inscribed_in_the_eps_circle(seed, m: int) -> None:
     for i in range(m):
         A = np.vstack([normals2[i], normals2[(i + 1) % m]])
         vert = np.linalg.solve(A, np.full(2, rc.apothem_m))
-        assert np.linalg.norm(vert) == pytest.approx(eps, rel=1e-12)
+        assert np.linalg.norm(vert) == pytest.approx(inner, rel=1e-12)
         assert np.all(normals2 @ vert <= rc.apothem_m * (1 + 1e-12))
 
 
@@ -148,7 +162,7 @@ def test_polygon_rows_keep_the_linearized_point_within_eps(seed, phi: float, m: 
     rc = RcmPolygon(eps, m)
     ctx = make_ctx(seed, seed.q)
     rows = rc.rows(ctx)
-    V = rc.normals(ctx.state.axis, ctx.entry_axis)
+    V = rc.normals(ctx.E)
     assert np.allclose(rows.G, V @ ctx.closest.J_c, atol=1e-15)
     e1, e2 = _perp(ctx.state.axis)
 
@@ -168,7 +182,7 @@ def test_polygon_rows_keep_the_linearized_point_within_eps(seed, phi: float, m: 
 
 
 @pytest.mark.parametrize("m", [7, 8, 15, 16])
-def test_state_outside_polygon_gets_do_not_get_worse_rows(seed, m: int) -> None:
+def test_state_outside_polygon_must_creep_back_without_a_jump(seed, m: int) -> None:
     eps = 1e-3
     rc = RcmPolygon(eps, m)
     st0 = seed.robot.evaluate(seed.q)
@@ -177,18 +191,19 @@ def test_state_outside_polygon_gets_do_not_get_worse_rows(seed, m: int) -> None:
     ctx = make_ctx(seed, seed.q, rcm=c + 2 * eps * e1)  # the shaft is 2 ε away from the RCM point
     assert ctx.closest.distance_m == pytest.approx(2 * eps, rel=1e-9)
     rows = rc.rows(ctx)
-    V = rc.normals(ctx.state.axis, ctx.entry_axis)
-    assert np.all(rows.lo <= 0) and np.all(rows.hi >= 0)  # holding still is allowed
-    assert np.any(rows.hi == 0) or np.any(rows.lo == 0)  # some row was relaxed to "no further"
+    V = rc.normals(ctx.E)
     u = ctx.closest.u
 
     def feasible(delta: np.ndarray) -> bool:
         g = V @ delta
         return bool(np.all(g <= rows.hi + 1e-15) and np.all(g >= rows.lo - 1e-15))
 
-    assert feasible(np.zeros(3))
+    assert not feasible(np.zeros(3))  # standing still outside is not accepted...
+    assert feasible(0.02 * u)  # ...but 2 % of the way back (40 µm) is, not a jump
     assert feasible(u)  # moving back onto the RCM point
     assert not feasible(-0.1 * u)  # moving further away
+    # The demanded recovery is at most RECOVERY_PER_STEP · ε along the worst normal.
+    assert np.all(rows.lo <= RECOVERY_M) and np.all(rows.hi >= -RECOVERY_M)
 
 
 @pytest.mark.parametrize("m", [3, 5, 15, 63])
@@ -246,13 +261,13 @@ def test_shaft_range_bounds(seed) -> None:
         return float((seed.r - x.p_shaft_start) @ x.axis)
 
     assert np.allclose(rows.G[0], _fd(s_of, seed.q), atol=1e-7)
-    # RCM point beyond the snake-side end of the shaft: the upper bound is relaxed to "no further".
+    # RCM point beyond the snake-side end of the shaft: no further, and creep back by 1 µm.
     beyond = make_ctx(seed, seed.q, rcm=st0.p_shaft_start + 0.078 * st0.axis)
     rows = sr.rows(beyond)
-    assert rows.hi[0] == 0.0 and rows.lo[0] == pytest.approx(TOOL.shaft_margin_m - 0.078, abs=1e-12)
+    assert rows.hi[0] == -1e-6 and rows.lo[0] == pytest.approx(TOOL.shaft_margin_m - 0.078, abs=1e-12)
     before = make_ctx(seed, seed.q, rcm=st0.p_shaft_start + 0.001 * st0.axis)
     rows = sr.rows(before)
-    assert rows.lo[0] == 0.0 and rows.hi[0] > 0
+    assert rows.lo[0] == 1e-6 and rows.hi[0] > 0
 
 
 @pytest.mark.parametrize(("length", "margin"), [(0.08, -0.001), (0.08, 0.04), (0.08, 0.05)])
@@ -292,13 +307,14 @@ def test_entry_cone_rejects_bad_arguments(tilt: float) -> None:
 def test_tip_speed_bounds(seed) -> None:
     v, dt = 0.02, 0.01
     ts = TipSpeed(v)
-    b = v * dt / math.sqrt(3)
+    b = (1 - TIP_MARGIN) * v * dt / math.sqrt(3)
     p = seed.robot.evaluate(seed.q).p_tip
     rows = ts.rows(make_ctx(seed, seed.q, dt=dt))
     assert np.allclose(rows.hi, b, rtol=1e-15) and np.allclose(rows.lo, -b, rtol=1e-15)
     assert np.array_equal(rows.G, seed.robot.evaluate(seed.q).J_tip)
     # Moved 0.5 b in x and 2 b in −y since the period's start: the y budget is used up.
     rows = ts.rows(make_ctx(seed, seed.q, dt=dt, tip_start=p - np.array([0.5 * b, -2 * b, 0.0])))
+    # (the relaxed lower y bound is exactly 0: no demand to move back)
     assert rows.hi == pytest.approx([0.5 * b, 3 * b, b], rel=1e-9)
     assert rows.lo == pytest.approx([-1.5 * b, 0.0, -b], rel=1e-9, abs=1e-18)
 

@@ -48,11 +48,6 @@ def test_unconstrained_least_squares_matches_normal_equations() -> None:
     assert prob.max_violation(res.dq) == 0.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG qp.py: the NaN check sums h_l + h_u + x_l + x_u, and −inf + inf = NaN, so any problem with "
-    "both an unbounded-below and an unbounded-above side (e.g. a free row) is reported INFEASIBLE",
-)
 def test_free_rows_with_infinite_bounds_are_solvable() -> None:
     J = np.eye(3)
     dpos = np.array([1e-3, -2e-3, 5e-4])

@@ -112,12 +112,6 @@ def test_bad_scenario_names_the_field(label: str, mutate, pattern: str) -> None:
     assert re.search(pattern, msg), msg
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG scenario._format reports only the first pydantic error: a misspelt required field "
-    "('spead_m_s' for 'speed_m_s') reads 'speed_m_s: missing required field (+1 more)' and never names "
-    "the misspelt key",
-)
 def test_misspelt_required_field_is_named() -> None:
     d = _seed()
     d["spead_m_s"] = d.pop("speed_m_s")
@@ -125,10 +119,10 @@ def test_misspelt_required_field_is_named() -> None:
     assert "spead_m_s" in msg and "unknown field" in msg
 
 
-def test_misspelt_required_field_is_still_rejected_on_one_line() -> None:
+def test_misspelt_required_field_names_the_likely_intent() -> None:
     d = _seed()
     d["spead_m_s"] = d.pop("speed_m_s")
-    assert _error(d).startswith("speed_m_s: missing required field")
+    assert _error(d).startswith("spead_m_s: unknown field (did you mean 'speed_m_s'?)")
 
 
 def test_top_level_not_an_object() -> None:

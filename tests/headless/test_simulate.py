@@ -204,14 +204,6 @@ def _turn_deg(path: np.ndarray, i: int) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, float(u @ v) / float(np.linalg.norm(u) * np.linalg.norm(v))))))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="DATA seed_lesion.json: the description says 'one sharp corner (the first point)', but the closed "
-    "path is smooth there (0° turn at vertex 0; the largest turn anywhere is 5.3°), so the corner case of "
-    "the report's experiment is not exercised. Cause: anatomy.lesion_boundary_path's corner at t = 0 has "
-    "its two branches symmetric about the radial direction x_lesion, and the radial projection onto the "
-    "ellipsoid removes exactly that component, flattening the corner",
-)
 def test_seed_path_has_a_sharp_corner_at_the_first_point() -> None:
     path = load_scenario(SEED).path_array()
     assert _turn_deg(path, 0) >= 30.0
@@ -222,6 +214,7 @@ def test_seed_path_is_closed_and_fits_the_7cm_cube() -> None:
     path = sc.path_array()
     assert sc.closed
     assert np.all(path.max(axis=0) - path.min(axis=0) < 0.07)
-    # Total turning of a simple closed plane-like curve is about one full turn.
+    # Total turning of a simple closed curve: one full turn, plus what the lesion's curved surface
+    # adds out of plane (a closed curve on a sphere-like surface turns more than 360°).
     total = sum(_turn_deg(path, i) for i in range(len(path)))
-    assert 300.0 < total < 420.0
+    assert 300.0 < total < 500.0

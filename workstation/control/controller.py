@@ -32,10 +32,10 @@ from workstation.control.constraints import (
     VelocityLimits,
 )
 from workstation.control.constraints.base import BoxConstraint, RowConstraint
-from workstation.control.constraints.rcm import perpendicular_basis, reference_direction
+from workstation.control.constraints.rcm import LINEARIZATION_MARGIN, perpendicular_basis, reference_direction
 from workstation.control.qp import PiqpSolver, QpProblem, QpStatus
 from workstation.kinematics import ur5
-from workstation.kinematics.coupled import CoupledRobot, CoupledState
+from workstation.kinematics.coupled import CoupledRobot
 
 FloatArray = NDArray[np.float64]
 
@@ -45,7 +45,7 @@ class ControllerError(ValueError):
 
 
 def _default_weights() -> tuple[float, ...]:
-    return (1e-3,) * 7
+    return (1e-4,) * 7
 
 
 def _default_joint_speeds() -> tuple[float, ...]:
@@ -68,6 +68,14 @@ class ControllerSettings:
         rcm_centering_weight: w_c of the secondary task ``w_c ‖E (c + J_c Δq − r)‖²`` that keeps
             the shaft centered in the hole (E: the two directions ⟂ the shaft); the ε polygon
             stays the hard bound. 1 mm of RCM offset costs like w_c mm of tip error.
+        posture_weight: w_p of the null-space posture task that gently pulls the cable toward
+            ``cable_preferred_m`` and the RCM toward the middle of the straight shaft, at the rate
+            ``posture_gain_per_s``: ``w_p ‖Δq_sdm − k dt (q_pref − q_sdm)‖² + w_p ‖(∂s/∂q) Δq −
+            k dt (s_mid − s)‖²``. It keeps the snake off the straight pose, where bending has no
+            first-order effect on the tip's distance from the RCM, and the shaft off its ends.
+        cable_preferred_m: the cable value the posture task pulls toward.
+        posture_gain_per_s: k, the posture task's rate.
+        posture_speed_max_m_s: cap on the posture task's pull (cable and insertion alike).
     """
 
     eps_m: float = 1e-3
@@ -76,9 +84,13 @@ class ControllerSettings:
     relinearizations: int = 1
     tip_speed_max_m_s: float = 0.02
     joint_speed_max_rad_s: tuple[float, ...] = field(default_factory=_default_joint_speeds)
-    cable_speed_max_m_s: float = 0.005
+    cable_speed_max_m_s: float = 0.01
     entry_cone_deg: float = 45.0
     rcm_centering_weight: float = 0.1
+    posture_weight: float = 0.3
+    cable_preferred_m: float = 0.0045
+    posture_gain_per_s: float = 1.0
+    posture_speed_max_m_s: float = 0.003
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ControllerError:
@@ -107,6 +119,14 @@ class ControllerSettings:
             raise bad("entry_cone_deg", f"must be in [5, 80] degrees, got {self.entry_cone_deg}")
         if not (math.isfinite(self.rcm_centering_weight) and 0 <= self.rcm_centering_weight <= 10):
             raise bad("rcm_centering_weight", f"must be in [0, 10], got {self.rcm_centering_weight}")
+        if not (math.isfinite(self.posture_weight) and 0 <= self.posture_weight <= 1):
+            raise bad("posture_weight", f"must be in [0, 1], got {self.posture_weight}")
+        if not (math.isfinite(self.cable_preferred_m) and 0 <= self.cable_preferred_m <= 0.009):
+            raise bad("cable_preferred_m", f"must be in [0, 0.009] m, got {self.cable_preferred_m}")
+        if not (math.isfinite(self.posture_speed_max_m_s) and 0 <= self.posture_speed_max_m_s <= 0.01):
+            raise bad("posture_speed_max_m_s", f"must be in [0, 0.01] m/s, got {self.posture_speed_max_m_s}")
+        if not (math.isfinite(self.posture_gain_per_s) and 0 <= self.posture_gain_per_s <= 10):
+            raise bad("posture_gain_per_s", f"must be in [0, 10] 1/s, got {self.posture_gain_per_s}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,6 +191,11 @@ class Controller:
             VelocityLimits(np.append(s.joint_speed_max_rad_s, s.cable_speed_max_m_s)),
         ]
         self.n_rows = sum(c.n_rows for c in self.row_constraints)
+        self._e_cable = np.eye(7)[6:7]
+        #: A step whose true RCM distance exceeds this is shortened. The rows' polygon has its
+        #: vertices at 98 % of ε (``rcm.LINEARIZATION_MARGIN``); the guard sits halfway to ε.
+        self._rcm_guard_m = s.eps_m * (1.0 - 0.5 * LINEARIZATION_MARGIN)
+        self._s_mid = 0.5 * tool.shaft_len_m
         self.W = np.asarray(s.weights, dtype=float)
         self.solver = PiqpSolver(7, self.n_rows)
 
@@ -190,41 +215,47 @@ class Controller:
         self,
         q: FloatArray,
         q_start: FloatArray,
-        tip_start: FloatArray,
+        tip_start: FloatArray | None,
         target_m: FloatArray,
         dt_s: float,
-        st: CoupledState | None = None,
     ) -> tuple[QpProblem, StepContext]:
-        """The QP at linearization point ``q`` (no solve); ``st`` = kinematics at ``q`` if known."""
-        if st is None:
-            st = self.robot.evaluate(q)
-        cp = self.robot.closest_point(st, self.rcm_m)
+        """The QP at linearization point ``q`` (no solve).
+
+        ``tip_start`` is the model tip at ``q_start`` (None: ``q`` is the start of the period).
+        """
+        st, cp = self.robot.linearize(q, self.rcm_m)
+        E = perpendicular_basis(st.axis, self._m_ref)
         ctx = StepContext(
             q=q,
             q_start=q_start,
-            tip_start_m=tip_start,
+            tip_start_m=st.p_tip if tip_start is None else tip_start,
             dt_s=dt_s,
             state=st,
             closest=cp,
             rcm_m=self.rcm_m,
             entry_axis=self.entry_axis,
+            E=E,
         )
         rows = [c.rows(ctx) for c in self.row_constraints]
-        G = np.vstack([r.G for r in rows])
+        G = np.concatenate([r.G for r in rows])
         lo = np.concatenate([r.lo for r in rows])
         hi = np.concatenate([r.hi for r in rows])
-        x_lo = np.full(7, -np.inf)
-        x_hi = np.full(7, np.inf)
-        for c in self.box_constraints:
-            b = c.box(ctx)
+        boxes = [c.box(ctx) for c in self.box_constraints]
+        x_lo = boxes[0].lo
+        x_hi = boxes[0].hi
+        for b in boxes[1:]:
             x_lo = np.maximum(x_lo, b.lo)
             x_hi = np.minimum(x_hi, b.hi)
-        # Tasks: the tip (3 rows), then the RCM centering (2 rows, weighted).
-        wc = self.settings.rcm_centering_weight
-        e1, e2 = perpendicular_basis(st.axis, self._m_ref)
-        E = np.vstack([e1, e2])
-        J = np.vstack([st.J_tip, wc * (E @ cp.J_c)])
-        d = np.concatenate([target_m - st.p_tip, wc * (E @ cp.u)])
+        # Tasks: the tip (3 rows), the RCM centering (2 rows), the posture (2 rows).
+        S = self.settings
+        wc = S.rcm_centering_weight
+        wp = S.posture_weight
+        k = S.posture_gain_per_s
+        v = S.posture_speed_max_m_s * dt_s
+        d_cable = min(max(k * dt_s * (S.cable_preferred_m - float(q[6])), -v), v)
+        d_shaft = min(max(k * dt_s * (self._s_mid - cp.s), -v), v)
+        J = np.concatenate((st.J_tip, wc * (E @ cp.J_c), wp * self._e_cable, wp * cp.ds_dq[None, :]))
+        d = np.concatenate((target_m - st.p_tip, wc * (E @ cp.u), (wp * d_cable, wp * d_shaft)))
         prob = QpProblem(J=J, dpos=d, W=self.W, G=G, lo=lo, hi=hi, x_lo=x_lo, x_hi=x_hi)
         return prob, ctx
 
@@ -237,19 +268,34 @@ class Controller:
             return self._hold(q0, QpStatus.INVALID, "q must be 7 and the target 3 finite numbers", t0)
         if not (math.isfinite(dt_s) and dt_s > 0):
             return self._hold(q0, QpStatus.INVALID, f"dt must be a positive period [s], got {dt_s}", t0)
-        st = self.robot.evaluate(q0)
-        tip_start = st.p_tip
         qk = q0
+        tip_start: FloatArray | None = None
         solve_us = 0.0
         iters = 0
-        for k in range(self.settings.relinearizations):
-            prob, _ctx = self.build(qk, q0, tip_start, target, dt_s, st if k == 0 else None)
+        for _ in range(self.settings.relinearizations):
+            prob, ctx = self.build(qk, q0, tip_start, target, dt_s)
+            tip_start = ctx.tip_start_m
             res = self.solver.solve(prob)
             solve_us += res.solve_us
             iters += res.iterations
             if not res.ok:
                 return self._hold(q0, res.status, res.message, t0, solve_us, iters)
             qk = qk + res.dq
+        # The RCM rows are exact to first order in Δq. If the true distance at the result
+        # exceeds the guard (and grew), shorten the step: every constraint row is linear, so
+        # α·Δq stays feasible, and the second-order error shrinks like α².
+        d = self.robot.rcm_distance(qk, self.rcm_m)
+        if d > self._rcm_guard_m:
+            d0 = self.robot.rcm_distance(q0, self.rcm_m)
+            step = qk - q0
+            alpha = 1.0
+            while d > self._rcm_guard_m and d > d0:
+                alpha *= 0.5
+                if alpha < 0.1:
+                    msg = f"no step keeps the RCM within ε (distance {d * 1e3:.4f} mm)"
+                    return self._hold(q0, QpStatus.NUMERICS, msg, t0, solve_us, iters)
+                qk = q0 + alpha * step
+                d = self.robot.rcm_distance(qk, self.rcm_m)
         return StepResult(
             q_next=qk,
             dq=qk - q0,

@@ -80,7 +80,8 @@ class QpProblem:
         """Largest violation of any row or bound by ``dq`` [SI units of the row]."""
         g = self.G @ dq
         v = np.concatenate((self.lo - g, g - self.hi, self.x_lo - dq, dq - self.x_hi))
-        return max(float(v.max()), 0.0)
+        m = float(v.max())
+        return m if m > 0.0 or m != m else 0.0  # NaN propagates
 
     def scaled(
         self,
@@ -88,7 +89,8 @@ class QpProblem:
         """``(P, c, G, h_l, h_u, x_l, x_u)`` in the solver's units (mm, mrad), Fortran order."""
         # piqp takes ±inf bounds as "unbounded".
         J = self.J
-        P = 2.0 * (J.T @ J) + np.diag(2.0 * self.W * self.W)
+        P = 2.0 * (J.T @ J)
+        P.flat[:: P.shape[0] + 1] += 2.0 * self.W * self.W
         c = -2.0 * SCALE * (self.dpos @ J)
         return (
             np.asfortranarray(P),
@@ -163,16 +165,10 @@ class PiqpSolver:
                 f"problem shape (n={prob.n}, k={prob.k}) differs from the solver's (n={self.n}, k={self.k})",
             )
         P, c, G, h_l, h_u, x_l, x_u = prob.scaled()
-        if not (np.isfinite(P.sum()) and np.isfinite(c.sum()) and np.isfinite(G.sum())):
-            return QpResult(QpStatus.INVALID, zero, 0, 0.0, "non-finite Jacobian or target in the QP")
-        if (h_l > h_u).any() or (x_l > x_u).any() or np.isnan(h_l.sum() + h_u.sum() + x_l.sum() + x_u.sum()):
-            return QpResult(
-                QpStatus.INFEASIBLE,
-                zero,
-                0,
-                0.0,
-                "a constraint's lower bound exceeds its upper bound",
-            )
+        if not np.isfinite(P.sum() + c.sum() + G.sum()):
+            return QpResult(QpStatus.INVALID, zero, 0, 0.0, "non-finite Jacobian, target or row in the QP")
+        # The bounds are not pre-checked on the hot path: piqp reports contradictory bounds as
+        # infeasible, and a NaN bound makes the residual check below fail.
         if self._solver is None:
             self._solver = self._new_solver()
             self._solver.setup(P, c, None, None, G, h_l, h_u, x_l, x_u)
@@ -186,9 +182,9 @@ class PiqpSolver:
             # Start afresh next frame: a solver that failed may carry bad internal state.
             self._solver = None
             return QpResult(status, zero, iters, elapsed, f"piqp: {status.value}")
-        dq = np.array(res.x) / SCALE
+        dq = res.x / SCALE
         viol = prob.max_violation(dq)
-        if not np.isfinite(viol) or viol > self.feasibility_tol_m:
+        if not (viol <= self.feasibility_tol_m):  # also rejects NaN
             self._solver = None
             return QpResult(QpStatus.NUMERICS, zero, iters, elapsed, f"solution violates a row by {viol:.3g}")
         return QpResult(QpStatus.SOLVED, dq, iters, elapsed)

@@ -14,6 +14,7 @@ field (``ScenarioError``).
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 from pathlib import Path
@@ -80,6 +81,12 @@ class ControllerOverrides(_Strict):
     tip_speed_max_m_s: float | None = None
     cable_speed_max_m_s: float | None = None
     entry_cone_deg: float | None = None
+    rcm_centering_weight: float | None = None
+    posture_weight: float | None = None
+    cable_preferred_m: float | None = None
+    posture_gain_per_s: float | None = None
+    posture_speed_max_m_s: float | None = None
+    joint_speed_max_rad_s: list[float] | None = None
 
 
 class Scenario(_Strict):
@@ -113,8 +120,9 @@ class Scenario(_Strict):
     def controller_settings(self) -> ControllerSettings:
         """Default settings with this scenario's overrides; errors name the field."""
         overrides = {k: v for k, v in self.controller.model_dump().items() if v is not None}
-        if "weights" in overrides:
-            overrides["weights"] = tuple(overrides["weights"])
+        for key in ("weights", "joint_speed_max_rad_s"):
+            if key in overrides:
+                overrides[key] = tuple(overrides[key])
         try:
             settings = ControllerSettings(**overrides)
         except ControllerError as exc:
@@ -128,14 +136,24 @@ class Scenario(_Strict):
 
 
 def _format(exc: ValidationError) -> str:
-    err = exc.errors()[0]
+    """One line naming the first bad field; an unknown field is reported before a missing one,
+    with the missing sibling it probably misspells."""
+    errors = exc.errors()
+    extra = [e for e in errors if e["type"] == "extra_forbidden"]
+    err = extra[0] if extra else errors[0]
     loc = ".".join(str(x) for x in err["loc"]) or "(top level)"
     msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
-        msg = "unknown field (misspelt?)"
+        missing = [
+            str(e["loc"][-1])
+            for e in errors
+            if e["type"] == "missing" and tuple(e["loc"][:-1]) == tuple(err["loc"][:-1])
+        ]
+        guess = difflib.get_close_matches(str(err["loc"][-1]), missing, n=1)
+        msg = "unknown field" + (f" (did you mean {guess[0]!r}?)" if guess else " (misspelt?)")
     elif err["type"] == "missing":
         msg = "missing required field"
-    more = f" (+{len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+    more = f" (+{len(errors) - 1} more)" if len(errors) > 1 else ""
     return f"{loc}: {msg}{more}"
 
 

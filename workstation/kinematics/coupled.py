@@ -26,6 +26,7 @@ and ``∂c/∂q_sdm = 0``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -170,6 +171,75 @@ class CoupledRobot:
         T[:3, :3] = st.arm.R
         T[:3, 3] = st.p_snakebase
         return T
+
+    def linearize(self, q: FloatArray, r_world: FloatArray) -> tuple[CoupledState, ClosestPoint]:
+        """``evaluate(q)`` and ``closest_point(·, r)`` fused in plain floats (the controller's hot path).
+
+        Same quantities and equations as the two separate calls (a test checks they agree);
+        written out per joint because small numpy operations cost ~1 µs each here.
+        """
+        zs, os_, R, fp = ur5.fk_scalar(q)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+        fx, fy, fz = fp
+        ax, ay, az = r02, r12, r22
+        la = self.tool.actuation_len_m
+        lb = self.tool.flange_to_snakebase_m
+        psx, psy, psz = fx + la * ax, fy + la * ay, fz + la * az
+        pbx, pby, pbz = fx + lb * ax, fy + lb * ay, fz + lb * az
+        sx, sz, dsx, dsz = self.snake.tip(float(q[6]))
+        tx, ty, tz = pbx + r00 * sx + r02 * sz, pby + r10 * sx + r12 * sz, pbz + r20 * sx + r22 * sz
+        rx, ry, rz = float(r_world[0]), float(r_world[1]), float(r_world[2])
+        wx, wy, wz = rx - psx, ry - psy, rz - psz
+        s = wx * ax + wy * ay + wz * az
+        cx, cy, cz = psx + s * ax, psy + s * ay, psz + s * az
+        J = [0.0] * 21
+        Jc = [0.0] * 21
+        da = [0.0] * 21
+        ds = [0.0] * 7
+        for i in range(6):
+            k = 3 * i
+            zx, zy, zz = zs[k], zs[k + 1], zs[k + 2]
+            ox, oy, oz = os_[k], os_[k + 1], os_[k + 2]
+            dx, dy, dz = tx - ox, ty - oy, tz - oz
+            J[i], J[7 + i], J[14 + i] = zy * dz - zz * dy, zz * dx - zx * dz, zx * dy - zy * dx
+            ex, ey, ez = psx - ox, psy - oy, psz - oz
+            jx, jy, jz = zy * ez - zz * ey, zz * ex - zx * ez, zx * ey - zy * ex
+            vx, vy, vz = zy * az - zz * ay, zz * ax - zx * az, zx * ay - zy * ax
+            d_i = -(jx * ax + jy * ay + jz * az) + (vx * wx + vy * wy + vz * wz)
+            ds[i] = d_i
+            Jc[i], Jc[7 + i], Jc[14 + i] = jx + s * vx + ax * d_i, jy + s * vy + ay * d_i, jz + s * vz + az * d_i
+            da[i], da[7 + i], da[14 + i] = vx, vy, vz
+        J[6], J[13], J[20] = r00 * dsx + r02 * dsz, r10 * dsx + r12 * dsz, r20 * dsx + r22 * dsz
+        arm = ur5.ArmKinematics(
+            z=np.array(zs).reshape(6, 3), o=np.array(os_).reshape(6, 3), R=np.array(R).reshape(3, 3), p=np.array(fp)
+        )
+        state = CoupledState(
+            q=q,
+            arm=arm,
+            axis=np.array((ax, ay, az)),
+            p_shaft_start=np.array((psx, psy, psz)),
+            p_snakebase=np.array((pbx, pby, pbz)),
+            p_tip=np.array((tx, ty, tz)),
+            J_tip=np.array(J).reshape(3, 7),
+        )
+        cp = ClosestPoint(
+            c=np.array((cx, cy, cz)),
+            s=s,
+            u=np.array((rx - cx, ry - cy, rz - cz)),
+            J_c=np.array(Jc).reshape(3, 7),
+            ds_dq=np.array(ds),
+            da_dq=np.array(da).reshape(3, 7),
+        )
+        return state, cp
+
+    def rcm_distance(self, q: FloatArray, r_world: FloatArray) -> float:
+        """Distance from ``r_world`` to the shaft axis at ``q`` [m] (FK only, no Jacobians)."""
+        _, _, R, fp = ur5.fk_scalar(q)
+        ax, ay, az = R[2], R[5], R[8]
+        wx, wy, wz = float(r_world[0]) - fp[0], float(r_world[1]) - fp[1], float(r_world[2]) - fp[2]
+        s = wx * ax + wy * ay + wz * az
+        ux, uy, uz = wx - s * ax, wy - s * ay, wz - s * az
+        return math.sqrt(ux * ux + uy * uy + uz * uz)
 
     @staticmethod
     def closest_point(st: CoupledState, r_world: FloatArray) -> ClosestPoint:

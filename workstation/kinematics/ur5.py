@@ -132,6 +132,21 @@ def axes_and_flange(q: FloatArray) -> ArmKinematics:
     Args:
         q: joint angles [rad]. Shape (6,).
     """
+    zs, os_, R, p = fk_scalar(q)
+    return ArmKinematics(
+        z=np.array(zs).reshape(6, 3),
+        o=np.array(os_).reshape(6, 3),
+        R=np.array(R).reshape(3, 3),
+        p=np.array(p),
+    )
+
+
+def fk_scalar(q: FloatArray) -> tuple[list[float], list[float], tuple[float, ...], tuple[float, float, float]]:
+    """The FK chain in plain floats: ``(z, o, R, p)``.
+
+    ``z`` and ``o`` are flat lists of 18 floats (joint axis i and a point on it at [3i:3i+3]),
+    ``R`` = ``R_world_flange`` row-major (9 floats), ``p`` the flange origin [m].
+    """
     # R = R_world_{i}, p = o_i, accumulated link by link in plain floats.
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     px = py = pz = 0.0
@@ -169,9 +184,4 @@ def axes_and_flange(q: FloatArray) -> ArmKinematics:
         n12 = r10 * zx + r11 * zy + r12 * zz
         n22 = r20 * zx + r21 * zy + r22 * zz
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = n00, n01, n02, n10, n11, n12, n20, n21, n22
-    return ArmKinematics(
-        z=np.array(zs).reshape(6, 3),
-        o=np.array(os_).reshape(6, 3),
-        R=np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]]),
-        p=np.array([px, py, pz]),
-    )
+    return zs, os_, (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz)

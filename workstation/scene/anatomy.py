@@ -131,21 +131,26 @@ class Anatomy:
     def lesion_boundary_path(self, n_points: int = 240) -> FloatArray:
         """Closed teardrop path on the lesion boundary with one sharp corner. Shape (N, 3).
 
-        In the plane through the lesion center spanned by x_lesion and (y_lesion tilted by
-        ``path_plane_tilt_deg`` toward z_lesion), the curve is ``(cos t, sin t · sin^k(t/2))``,
-        ``t ∈ [0, 2π)``, whose only non-smooth point is the corner at t = 0 (its half-angle set by
-        ``k``); it is then projected onto the ellipsoid. The first point is the corner.
+        The teardrop ``(cos t − 1, sin t · |sin(t/2)|)``, ``t ∈ [0, 2π)``, has one non-smooth
+        point: the 90° corner at t = 0 (the origin). It is drawn in a plane that does *not* pass
+        through the lesion center (there a radial projection would flatten the corner): the
+        plane perpendicular to a direction ``m`` tilted ``path_plane_tilt_deg`` from the hole
+        axis, through the surface point along ``m``, and then projected radially onto the
+        ellipsoid. The first point is the corner.
         """
         R, c = self.lesion_frame()
         tilt = math.radians(self.path_plane_tilt_deg)
-        u = R[:, 0]
-        w = math.cos(tilt) * R[:, 1] + math.sin(tilt) * R[:, 2]
-        # sin^k(t/2) near t = 0 behaves like (t/2)^k; k < 1 gives a corner with a finite angle.
-        k = 1.0
+        m = math.cos(tilt) * -R[:, 2] + math.sin(tilt) * R[:, 0]  # toward the entry, tilted
+        u = np.cross(m, R[:, 1])
+        u /= np.linalg.norm(u)
+        w = np.cross(m, u)
+        anchor = self.project_to_lesion(c + m)[0]
         t = np.linspace(0.0, 2 * math.pi, n_points, endpoint=False)
-        x = np.cos(t)
-        y = np.sin(t) * np.abs(np.sin(t / 2)) ** k
-        pts = c + 0.9 * np.outer(x, u) + 0.9 * np.outer(y, w)  # any scale: projected below
+        size = 1.3 * min(self.lesion_semi_axes_m)
+        x = (np.cos(t) - 1.0) * size
+        y = np.sin(t) * np.abs(np.sin(t / 2)) * size
+        # Corner on the near side, the teardrop's bulk toward the far side of the lesion.
+        pts = anchor + np.outer(-x, u) + np.outer(y, w)
         return self.project_to_lesion(pts)
 
 

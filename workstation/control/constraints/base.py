@@ -38,6 +38,8 @@ class StepContext:
         closest: shaft point closest to the RCM point, at ``q``.
         rcm_m: the RCM point ``r`` [m]. Shape (3,).
         entry_axis: unit axis of the entry, pointing into the body. Shape (3,).
+        E: unit directions ``e_1, e_2`` perpendicular to the shaft axis, ``e_1`` the projection of
+            a direction fixed per entry (``rcm.perpendicular_basis``). Shape (2, 3).
     """
 
     q: FloatArray
@@ -48,6 +50,7 @@ class StepContext:
     closest: ClosestPoint
     rcm_m: FloatArray
     entry_axis: FloatArray
+    E: FloatArray
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from workstation.control.constraints.base import Rows, StepContext, relax_lo
+from workstation.control.constraints.base import Rows, StepContext
 
 
 class EntryCone:
@@ -31,6 +31,6 @@ class EntryCone:
         n = ctx.entry_axis
         return Rows(
             G=(n @ ctx.closest.da_dq)[None, :],
-            lo=np.atleast_1d(relax_lo(self._cos - float(n @ ctx.state.axis))),
+            lo=np.array((min(self._cos - float(n @ ctx.state.axis), 0.0),)),
             hi=np.array([np.inf]),
         )

@@ -6,8 +6,9 @@ apothem ``ε_a`` keeps the linearized new closest point inside it:
 
     v_k · (J_c Δq) ≤ ε_a + v_k · u,        k = 0..m−1.
 
-The polygon is *inscribed* in the circle of radius ε (``ε_a = ε cos(π/m)``), so satisfying the
-rows implies ``|c − r| ≤ ε``; a circumscribed one would overshoot by ε(1/cos(π/m) − 1). For even
+The polygon is *inscribed* in the circle of radius ε (``ε_a = ε cos(π/m)``, less a 2 % margin
+for the linearization error), so satisfying the rows implies ``|c − r| ≤ ε``; a circumscribed
+one would overshoot by ε(1/cos(π/m) − 1). For even
 m the normals come in opposite pairs and each pair is one two-sided row, so m/2 rows are used.
 """
 
@@ -17,7 +18,12 @@ import math
 
 import numpy as np
 
-from workstation.control.constraints.base import Rows, StepContext, relax_hi, relax_lo
+from workstation.control.constraints.base import Rows, StepContext
+
+#: Fraction of ε held back for the second-order (linearization) error of a step.
+LINEARIZATION_MARGIN = 0.02
+#: Fraction of ε a state outside the polygon must recover per step (10 µm for ε = 1 mm).
+RECOVERY_PER_STEP = 0.01
 
 
 def reference_direction(n: np.ndarray) -> np.ndarray:
@@ -29,16 +35,19 @@ def reference_direction(n: np.ndarray) -> np.ndarray:
     return m / math.sqrt(float(m @ m))
 
 
-def perpendicular_basis(a: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit ``e_1, e_2`` with ``(e_1, e_2, a)`` right-handed orthonormal, ``e_1`` along ``m`` ⟂ ``a``.
+def perpendicular_basis(a: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``E = [e_1; e_2]``: ``(e_1, e_2, a)`` right-handed orthonormal, ``e_1`` along ``m`` ⟂ ``a``. Shape (2, 3).
 
     ``m`` is fixed for an entry (``reference_direction``), so the polygon turns only as much as
     the shaft tilts: a basis picked afresh per frame could jump and let the point slip out.
     """
-    e1 = m - (m @ a) * a
-    e1 /= math.sqrt(float(e1 @ e1))
-    e2 = np.array([a[1] * e1[2] - a[2] * e1[1], a[2] * e1[0] - a[0] * e1[2], a[0] * e1[1] - a[1] * e1[0]])
-    return e1, e2
+    ax, ay, az = float(a[0]), float(a[1]), float(a[2])
+    mx, my, mz = float(m[0]), float(m[1]), float(m[2])
+    d = mx * ax + my * ay + mz * az
+    x, y, z = mx - d * ax, my - d * ay, mz - d * az
+    inv = 1.0 / math.sqrt(x * x + y * y + z * z)
+    x, y, z = x * inv, y * inv, z * inv
+    return np.array(((x, y, z), (ay * z - az * y, az * x - ax * z, ax * y - ay * x)))
 
 
 class RcmPolygon:
@@ -53,30 +62,33 @@ class RcmPolygon:
             raise ValueError(f"sides must be an integer in [3, 64], got {sides!r}")
         self.eps_m = eps_m
         self.sides = sides
-        self.apothem_m = eps_m * math.cos(math.pi / sides)
+        # Inscribed polygon, shrunk by 2 % of ε for the linearization error of one step (the
+        # rows are exact for the linearized motion; the true motion differs at second order).
+        self.apothem_m = (1.0 - LINEARIZATION_MARGIN) * eps_m * math.cos(math.pi / sides)
         self._paired = sides % 2 == 0
         k = np.arange(sides // 2 if self._paired else sides)
         ang = 2 * math.pi * k / sides
-        self._cos = np.cos(ang)
-        self._sin = np.sin(ang)
+        self._cs = np.column_stack([np.cos(ang), np.sin(ang)])
 
     @property
     def n_rows(self) -> int:
         return self.sides // 2 if self._paired else self.sides
 
-    def normals(self, axis: np.ndarray, entry_axis: np.ndarray) -> np.ndarray:
-        """The row normals ``v_k`` (one per row) for the shaft axis ``axis``. Shape (n_rows, 3)."""
-        e1, e2 = perpendicular_basis(axis, reference_direction(entry_axis))
-        return np.outer(self._cos, e1) + np.outer(self._sin, e2)
+    def normals(self, E: np.ndarray) -> np.ndarray:
+        """The row normals ``v_k`` (one per row) from the basis ``E = [e_1; e_2]``. Shape (n_rows, 3)."""
+        return self._cs @ E
 
     def rows(self, ctx: StepContext) -> Rows:
         cp = ctx.closest
-        V = self.normals(ctx.state.axis, ctx.entry_axis)
+        V = self.normals(ctx.E)
         G = V @ cp.J_c
         vu = V @ cp.u
-        hi = relax_hi(self.apothem_m + vu)
-        if self._paired:
-            lo = relax_lo(-self.apothem_m + vu)
-        else:
-            lo = np.full(self.n_rows, -np.inf)
+        # Outside the polygon already (a disturbance, or the second-order error of the last
+        # step): enlarge it to contain the current point less a small recovery, so the step may
+        # not move farther out in any direction and creeps back in without a jump. Relaxing each
+        # row on its own would let the point slide along a violated edge and drift outward.
+        reach = float(np.max(np.abs(vu))) if self._paired else float(np.max(-vu))
+        a = max(self.apothem_m, reach - RECOVERY_PER_STEP * self.eps_m)
+        hi = a + vu
+        lo = -a + vu if self._paired else np.full(self.n_rows, -np.inf)
         return Rows(G=G, lo=lo, hi=hi)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from workstation.control.constraints.base import Rows, StepContext, relax_hi, relax_lo
+from workstation.control.constraints.base import Rows, StepContext
 
 
 class ShaftRange:
@@ -25,8 +25,11 @@ class ShaftRange:
 
     def rows(self, ctx: StepContext) -> Rows:
         s = ctx.closest.s
+        # Beyond an end already: may not go farther, and creeps back by ≤ 1 µm per step (so the
+        # second-order error of successive steps cannot ratchet outward).
+        back = 1e-6
         return Rows(
             G=ctx.closest.ds_dq[None, :],
-            lo=np.atleast_1d(relax_lo(self.s_lo - s)),
-            hi=np.atleast_1d(relax_hi(self.s_hi - s)),
+            lo=np.array((min(self.s_lo - s, back),)),
+            hi=np.array((max(self.s_hi - s, -back),)),
         )
