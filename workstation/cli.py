@@ -21,6 +21,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="scenario JSON (default: the seed lesion)",
     )
     sim.add_argument("--out", default=None, help="write frames.csv and summary.json into this folder")
+    sim.add_argument(
+        "--allow-lag",
+        action="store_true",
+        help="run even where the pre-motion dry run predicts the robot cannot follow the path",
+    )
     cal = sub.add_parser("calibrate", help="fit the snake model to characterization data")
     cal.add_argument("data", help="characterization CSV (q_sdm_m, l_hat, tip_x_m, tip_y_m, tip_z_m)")
     cal.add_argument("--out", required=True, help="model JSON to write")
@@ -32,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "simulate":
         from workstation.headless.simulate import main_simulate
 
-        return main_simulate(args.scenario, args.out)
+        return main_simulate(args.scenario, args.out, args.allow_lag)
     if args.command == "calibrate":
         from workstation.kinematics.calibration import calibrate_main
 

@@ -262,9 +262,10 @@ def test_shaft_range_bounds(seed) -> None:
 
     assert np.allclose(rows.G[0], _fd(s_of, seed.q), atol=1e-7)
     # RCM point beyond the snake-side end of the shaft: no further, and creep back by 1 µm.
-    beyond = make_ctx(seed, seed.q, rcm=st0.p_shaft_start + 0.078 * st0.axis)
+    s_beyond = TOOL.shaft_len_m - 0.5 * TOOL.shaft_margin_m
+    beyond = make_ctx(seed, seed.q, rcm=st0.p_shaft_start + s_beyond * st0.axis)
     rows = sr.rows(beyond)
-    assert rows.hi[0] == -1e-6 and rows.lo[0] == pytest.approx(TOOL.shaft_margin_m - 0.078, abs=1e-12)
+    assert rows.hi[0] == -1e-6 and rows.lo[0] == pytest.approx(TOOL.shaft_margin_m - s_beyond, abs=1e-12)
     before = make_ctx(seed, seed.q, rcm=st0.p_shaft_start + 0.001 * st0.axis)
     rows = sr.rows(before)
     assert rows.lo[0] == 1e-6 and rows.hi[0] > 0

@@ -101,7 +101,8 @@ def test_posture_task_moves_only_in_the_null_space(seed) -> None:
     for _ in range(50):
         res = ctrl.step(q, target, DT)
         _check_step(seed, ctrl, q, res, DT)
-        assert abs(res.dq[6]) <= ctrl.settings.posture_speed_max_m_s * DT + 1e-12
+        # The pull is capped; the cable also moves with the tip task, within its speed limit.
+        assert abs(res.dq[6]) <= ctrl.settings.cable_speed_max_m_s * DT + 1e-12
         q = res.q_next
     assert q[6] > 0.5 * 50 * ctrl.settings.posture_speed_max_m_s * DT  # it did pull
     assert np.linalg.norm(seed.robot.evaluate(q).p_tip - target) < 5e-6

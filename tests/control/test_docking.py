@@ -9,7 +9,7 @@ import pytest
 
 from workstation.control.docking import DockingError, dock
 from workstation.kinematics import ur5
-from workstation.kinematics.coupled import CoupledRobot
+from workstation.kinematics.coupled import CoupledRobot, ToolGeometry
 from workstation.kinematics.snake import load_default
 
 ROBOT = CoupledRobot(load_default())
@@ -99,7 +99,13 @@ def test_bad_entry_raises(point, axis) -> None:
         dock(ROBOT, np.array(point), np.array(axis), 0.04)
 
 
-@pytest.mark.parametrize("insertion", [0.0, 0.004, 0.076, 0.2, -0.01, math.nan])
+_TOOL = ToolGeometry()
+
+
+@pytest.mark.parametrize(
+    "insertion",
+    [0.0, _TOOL.shaft_margin_m - 1e-4, _TOOL.shaft_len_m - _TOOL.shaft_margin_m + 1e-4, 0.2, -0.01, math.nan],
+)
 def test_insertion_outside_the_shaft_range_raises(seed, insertion: float) -> None:
     with pytest.raises(DockingError, match="insertion"):
         dock(seed.robot, seed.r, seed.n, insertion)

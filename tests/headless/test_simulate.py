@@ -218,3 +218,21 @@ def test_seed_path_is_closed_and_fits_the_7cm_cube() -> None:
     # adds out of plane (a closed curve on a sphere-like surface turns more than 360°).
     total = sum(_turn_deg(path, i) for i in range(len(path)))
     assert 300.0 < total < 500.0
+
+
+def test_path_the_arm_cannot_follow_is_named_before_any_motion() -> None:
+    """An entry at the far edge of the range: the tool could reach the path, the UR5 cannot.
+
+    The dry run on the model finds where the tip would lag and names the path point and the
+    binding constraints (here the elbow stretched straight) before the simulation moves at all.
+    """
+    sc = load_scenario(Path(__file__).with_name("data") / "arm_reach_limit.json")
+    with pytest.raises(simulate.SimulationError) as err:
+        simulate.run(sc)
+    msg = str(err.value)
+    assert msg.startswith("path_m[") and "cannot follow" in msg and "no motion was started" in msg
+    assert "elbow" in msg
+    # Forced anyway, it does lag there by more than the limit (the dry run predicted truly).
+    summary, _ = simulate.run(sc, allow_lag=True)
+    assert summary.tip_error_max_m > 0.5e-3
+    assert summary.rcm_dist_max_m <= summary.eps_m

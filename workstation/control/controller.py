@@ -27,6 +27,7 @@ from workstation.control.constraints import (
     PositionLimits,
     RcmPolygon,
     ShaftRange,
+    SingularityMargins,
     StepContext,
     TipSpeed,
     VelocityLimits,
@@ -38,6 +39,15 @@ from workstation.kinematics import ur5
 from workstation.kinematics.coupled import CoupledRobot
 
 FloatArray = NDArray[np.float64]
+
+
+#: Plain words for the box constraints that usually explain why the tip cannot follow.
+_MEANING = {
+    "singularity_margins[q3]": "elbow almost straight: the arm is at its reach",
+    "singularity_margins[q5]": "wrist singularity",
+    "position_limits[cable]": "snake at the end of its bending range",
+    "position_limits[q3]": "elbow joint limit",
+}
 
 
 class ControllerError(ValueError):
@@ -189,6 +199,7 @@ class Controller:
         self.box_constraints: list[BoxConstraint] = [
             PositionLimits(q_min, q_max),
             VelocityLimits(np.append(s.joint_speed_max_rad_s, s.cable_speed_max_m_s)),
+            SingularityMargins(0.1),
         ]
         self.n_rows = sum(c.n_rows for c in self.row_constraints)
         self._e_cable = np.eye(7)[6:7]
@@ -305,6 +316,34 @@ class Controller:
             step_us=(time.perf_counter() - t0) * 1e6,
             iterations=iters,
         )
+
+    def binding(self, q: FloatArray, target_m: FloatArray, dt_s: float, tol: float = 1e-9) -> list[str]:
+        """Names of the constraints active at this step's solution (diagnostics, not the hot path).
+
+        Box constraints are named per coordinate, e.g. ``velocity_limits[q3]``; rows by their
+        constraint's name. Empty when nothing binds or the solve fails.
+        """
+        q = np.asarray(q, dtype=float)
+        prob, ctx = self.build(q, q, None, np.asarray(target_m, dtype=float), dt_s)
+        res = self.solver.solve(prob)
+        if not res.ok:
+            return [f"solver: {res.status.value}"]
+        names: list[str] = []
+        g = prob.G @ res.dq
+        i = 0
+        for c in self.row_constraints:
+            sl = slice(i, i + c.n_rows)
+            i += c.n_rows
+            if np.any(np.abs(g[sl] - prob.hi[sl]) < tol) or np.any(np.abs(g[sl] - prob.lo[sl]) < tol):
+                names.append(c.name)
+        labels = [f"q{j + 1}" for j in range(6)] + ["cable"]
+        for b in self.box_constraints:
+            box = b.box(ctx)
+            for j in range(7):
+                if abs(res.dq[j] - box.hi[j]) < tol or abs(res.dq[j] - box.lo[j]) < tol:
+                    name = f"{b.name}[{labels[j]}]"
+                    names.append(f"{name} ({_MEANING[name]})" if name in _MEANING else name)
+        return names
 
     def _hold(
         self,

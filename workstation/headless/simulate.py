@@ -18,6 +18,7 @@ import csv
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from workstation.control.controller import Controller
+from workstation.control.controller import Controller, ControllerSettings
 from workstation.control.docking import dock
 from workstation.control.trajectory import Polyline
 from workstation.control.workspace import ToolWorkspace
@@ -136,14 +137,55 @@ def plant_tip_world(robot: CoupledRobot, plant: SnakePlant, q: FloatArray) -> Fl
     return T[:3, :3] @ plant.tip(float(q[6])) + T[:3, 3]
 
 
+def _path_index(track: Polyline, s_m: float, n_points: int) -> int:
+    """Index of the path point at the start of the segment containing arc length ``s_m``."""
+    return min(track.segment_index(s_m), n_points - 1)
+
+
+def dry_run(
+    robot: CoupledRobot,
+    r: FloatArray,
+    n: FloatArray,
+    settings: ControllerSettings,
+    q0: FloatArray,
+    n_frames: int,
+    reference: Callable[[int], tuple[FloatArray, str, float]],
+    dt: float,
+    lag_limit_m: float,
+) -> tuple[int, float, list[str]] | None:
+    """Run the whole reference on the *model* before any motion (the controller's own prediction).
+
+    Returns ``(frame, lag [m], binding constraints)`` at the first frame where the model tip is
+    more than ``lag_limit_m`` from the reference, or None if the model follows everywhere.
+    Catches what the geometric check cannot: the UR5's own reach, joint limits and speeds.
+    """
+    ctrl = Controller(robot, r, n, settings)
+    q = q0.copy()
+    for k in range(n_frames):
+        ref, _, _ = reference(k)
+        res = ctrl.step(q, ref, dt)
+        if not res.ok:
+            return k, float("inf"), [f"solver: {res.message}"]
+        q = res.q_next
+        lag = float(np.linalg.norm(robot.evaluate(q).p_tip - ref))
+        if lag > lag_limit_m:
+            return k, lag, ctrl.binding(q, ref, dt)
+    return None
+
+
 def run(
     scenario: Scenario,
     out_dir: str | Path | None = None,
     snake: SnakeModel | None = None,
     plant: SnakePlant | None = None,
+    allow_lag: bool = False,
+    lag_limit_m: float = 0.5e-3,
 ) -> tuple[Summary, dict[str, np.ndarray]]:
     """Dock, approach and track the scenario's path; optionally write ``frames.csv`` and ``summary.json``.
 
+    Before any motion, the path is checked geometrically (``ToolWorkspace``) and then in a dry run
+    of the controller on its own model; a point the robot cannot follow within ``lag_limit_m``
+    raises ``SimulationError`` naming it, unless ``allow_lag``.
     Returns the summary and the recorded columns (numeric ones as arrays).
     """
     settings = scenario.controller_settings()
@@ -173,13 +215,29 @@ def run(
     t_total = t_approach + track.length_m / v
     n_frames = int(math.ceil(t_total / dt - 1e-9)) + 1
 
+    def reference(k: int) -> tuple[FloatArray, str, float]:
+        t = k * dt
+        if t < t_approach:
+            return approach.at(v * t), "approach", -1.0
+        s = v * (t - t_approach)
+        return track.at(s), "track", s
+
+    if not allow_lag:
+        lagging = dry_run(robot, r, n, settings, q, n_frames, reference, dt, lag_limit_m)
+        if lagging is not None:
+            k, lag, binding = lagging
+            ref, phase, s = reference(k)
+            where = f"path_m[{_path_index(track, s, len(path))}]" if phase == "track" else "the approach"
+            raise SimulationError(
+                f"{where} near ({ref[0]:.4f}, {ref[1]:.4f}, {ref[2]:.4f}) m: the robot cannot follow there "
+                f"(dry run on the model lags {lag * 1000:.2f} mm at t = {k * dt:.2f} s; binding: "
+                f"{', '.join(binding) or 'none'}); no motion was started"
+            )
+
     cols: dict[str, list[Any]] = {c: [] for c in COLUMNS}
     for k in range(n_frames):
         t = k * dt
-        if t < t_approach:
-            ref, phase = approach.at(v * t), "approach"
-        else:
-            ref, phase = track.at(v * (t - t_approach)), "track"
+        ref, phase, _ = reference(k)
         res = ctrl.step(q, ref, dt)
         q = res.q_next
         tip = plant_tip_world(robot, plant, q)
@@ -271,7 +329,7 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def main_simulate(scenario_path: str, out: str | None) -> int:
+def main_simulate(scenario_path: str, out: str | None, allow_lag: bool = False) -> int:
     """CLI entry: run, print the table; errors as one line, exit code 2."""
     import sys
 
@@ -281,7 +339,7 @@ def main_simulate(scenario_path: str, out: str | None) -> int:
     try:
         sc = load_scenario(scenario_path)
         t0 = time.perf_counter()
-        summary, _ = run(sc, out)
+        summary, _ = run(sc, out, allow_lag=allow_lag)
     except (ScenarioError, SimulationError, DockingError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -54,8 +54,8 @@ class ToolGeometry:
     """
 
     actuation_len_m: float = 0.30
-    shaft_len_m: float = 0.08
-    shaft_margin_m: float = 0.005
+    shaft_len_m: float = 0.09
+    shaft_margin_m: float = 0.004
     outer_diameter_m: float = 0.006
 
     @property

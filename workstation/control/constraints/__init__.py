@@ -2,7 +2,7 @@
 
 from workstation.control.constraints.base import Box, Rows, StepContext
 from workstation.control.constraints.entry_cone import EntryCone
-from workstation.control.constraints.limits import PositionLimits, VelocityLimits
+from workstation.control.constraints.limits import PositionLimits, SingularityMargins, VelocityLimits
 from workstation.control.constraints.rcm import RcmPolygon
 from workstation.control.constraints.shaft_range import ShaftRange
 from workstation.control.constraints.tip_speed import TipSpeed
@@ -14,6 +14,7 @@ __all__ = [
     "RcmPolygon",
     "Rows",
     "ShaftRange",
+    "SingularityMargins",
     "StepContext",
     "TipSpeed",
     "VelocityLimits",

@@ -11,6 +11,8 @@ Velocity, counted from the configuration at the start of the period:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from workstation.control.constraints.base import Box, StepContext, relax_hi, relax_lo
@@ -51,3 +53,36 @@ class VelocityLimits:
         used = ctx.q - ctx.q_start
         b = self.qd_max * ctx.dt_s
         return Box(lo=-b - used, hi=b - used)
+
+
+class SingularityMargins:
+    """Keeps the UR5 off its elbow and wrist singularities, on the branch it is on.
+
+    The elbow is singular at ``θ_3 = 0`` (arm stretched) and the wrist at ``sin θ_5 = 0``. With a
+    margin δ the step keeps ``|θ_3| ≥ δ`` on the current sign of θ_3, and θ_5 inside the open
+    interval ``(kπ + δ, (k+1)π − δ)`` it is in now. Near a singularity the linearization sees no
+    way through, so the controller would otherwise stall there, stretched and ill-conditioned.
+    Already within the margin: no further (relaxed like the position limits).
+    """
+
+    name = "singularity_margins"
+
+    def __init__(self, margin_rad: float = 0.1) -> None:
+        if not (0 < margin_rad < 0.5):
+            raise ValueError(f"{self.name}: margin must be in (0, 0.5) rad, got {margin_rad}")
+        self.margin_rad = margin_rad
+
+    def box(self, ctx: StepContext) -> Box:
+        d = self.margin_rad
+        lo = np.full(7, -np.inf)
+        hi = np.full(7, np.inf)
+        q3 = float(ctx.q[2])
+        if q3 < 0:
+            hi[2] = max(-d - q3, 0.0)
+        else:
+            lo[2] = min(d - q3, 0.0)
+        q5 = float(ctx.q[4])
+        k = math.floor(q5 / math.pi)
+        lo[4] = min(k * math.pi + d - q5, 0.0)
+        hi[4] = max((k + 1) * math.pi - d - q5, 0.0)
+        return Box(lo=lo, hi=hi)
