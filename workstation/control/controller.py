@@ -50,6 +50,13 @@ _MEANING = {
 }
 
 
+def _dist(a: FloatArray, b: FloatArray | None) -> float:
+    if b is None:
+        return 0.0
+    dx, dy, dz = float(a[0] - b[0]), float(a[1] - b[1]), float(a[2] - b[2])
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
 class ControllerError(ValueError):
     """Invalid controller settings or inputs."""
 
@@ -275,7 +282,7 @@ class Controller:
         t0 = time.perf_counter()
         q0 = np.asarray(q, dtype=float)
         target = np.asarray(target_m, dtype=float)
-        if q0.shape != (7,) or target.shape != (3,) or not (np.all(np.isfinite(q0)) and np.all(np.isfinite(target))):
+        if q0.shape != (7,) or target.shape != (3,) or not math.isfinite(float(q0 @ q0) + float(target @ target)):
             return self._hold(q0, QpStatus.INVALID, "q must be 7 and the target 3 finite numbers", t0)
         if not (math.isfinite(dt_s) and dt_s > 0):
             return self._hold(q0, QpStatus.INVALID, f"dt must be a positive period [s], got {dt_s}", t0)
@@ -292,21 +299,23 @@ class Controller:
             if not res.ok:
                 return self._hold(q0, res.status, res.message, t0, solve_us, iters)
             qk = qk + res.dq
-        # The RCM rows are exact to first order in Δq. If the true distance at the result
-        # exceeds the guard (and grew), shorten the step: every constraint row is linear, so
-        # α·Δq stays feasible, and the second-order error shrinks like α².
-        d = self.robot.rcm_distance(qk, self.rcm_m)
-        if d > self._rcm_guard_m:
+        # The RCM and tip-speed rows are exact to first order in Δq. If the true RCM distance at
+        # the result exceeds the guard (and grew), or the true tip moved faster than the limit,
+        # shorten the step: every row is linear, so α·Δq stays feasible, and the second-order
+        # error shrinks like α².
+        d, tip = self.robot.rcm_distance_and_tip(qk, self.rcm_m)
+        v_dt = self.settings.tip_speed_max_m_s * dt_s
+        if d > self._rcm_guard_m or _dist(tip, tip_start) > v_dt:
             d0 = self.robot.rcm_distance(q0, self.rcm_m)
             step = qk - q0
             alpha = 1.0
-            while d > self._rcm_guard_m and d > d0:
+            while (d > self._rcm_guard_m and d > d0) or _dist(tip, tip_start) > v_dt:
                 alpha *= 0.5
                 if alpha < 0.1:
-                    msg = f"no step keeps the RCM within ε (distance {d * 1e3:.4f} mm)"
+                    msg = f"no step keeps the RCM within ε and the tip speed (RCM distance {d * 1e3:.4f} mm)"
                     return self._hold(q0, QpStatus.NUMERICS, msg, t0, solve_us, iters)
                 qk = q0 + alpha * step
-                d = self.robot.rcm_distance(qk, self.rcm_m)
+                d, tip = self.robot.rcm_distance_and_tip(qk, self.rcm_m)
         return StepResult(
             q_next=qk,
             dq=qk - q0,

@@ -130,6 +130,17 @@ class CoupledRobot:
     def __init__(self, snake: SnakeModel, tool: ToolGeometry | None = None) -> None:
         self.snake = snake
         self.tool = tool or ToolGeometry()
+        self._fk_key = b""
+        self._fk_val: tuple[list[float], list[float], tuple[float, ...], tuple[float, float, float]] | None = None
+
+    def _fk(self, q: FloatArray) -> tuple[list[float], list[float], tuple[float, ...], tuple[float, float, float]]:
+        """``ur5.fk_scalar`` with a one-entry cache: a control step checks the FK of its result, and
+        the next step linearizes at that same configuration."""
+        key = np.asarray(q[:6], dtype=float).tobytes()
+        if key != self._fk_key or self._fk_val is None:
+            self._fk_val = ur5.fk_scalar(q)
+            self._fk_key = key
+        return self._fk_val
 
     def evaluate(self, q: FloatArray) -> CoupledState:
         """Tip position and the 3×7 tip Jacobian at ``q`` (eq. 5–6). No input checks (hot path)."""
@@ -178,7 +189,7 @@ class CoupledRobot:
         Same quantities and equations as the two separate calls (a test checks they agree);
         written out per joint because small numpy operations cost ~1 µs each here.
         """
-        zs, os_, R, fp = ur5.fk_scalar(q)
+        zs, os_, R, fp = self._fk(q)
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
         fx, fy, fz = fp
         ax, ay, az = r02, r12, r22
@@ -234,12 +245,25 @@ class CoupledRobot:
 
     def rcm_distance(self, q: FloatArray, r_world: FloatArray) -> float:
         """Distance from ``r_world`` to the shaft axis at ``q`` [m] (FK only, no Jacobians)."""
-        _, _, R, fp = ur5.fk_scalar(q)
+        return self.rcm_distance_and_tip(q, r_world)[0]
+
+    def rcm_distance_and_tip(self, q: FloatArray, r_world: FloatArray) -> tuple[float, FloatArray]:
+        """``(distance from r to the shaft axis [m], model tip [m])`` at ``q``, from the FK alone."""
+        _, _, R, fp = self._fk(q)
         ax, ay, az = R[2], R[5], R[8]
         wx, wy, wz = float(r_world[0]) - fp[0], float(r_world[1]) - fp[1], float(r_world[2]) - fp[2]
         s = wx * ax + wy * ay + wz * az
         ux, uy, uz = wx - s * ax, wy - s * ay, wz - s * az
-        return math.sqrt(ux * ux + uy * uy + uz * uz)
+        lb = self.tool.flange_to_snakebase_m
+        sx, sz, _, _ = self.snake.tip(float(q[6]))
+        tip = np.array(
+            (
+                fp[0] + lb * ax + R[0] * sx + ax * sz,
+                fp[1] + lb * ay + R[3] * sx + ay * sz,
+                fp[2] + lb * az + R[6] * sx + az * sz,
+            )
+        )
+        return math.sqrt(ux * ux + uy * uy + uz * uz), tip
 
     @staticmethod
     def closest_point(st: CoupledState, r_world: FloatArray) -> ClosestPoint:
