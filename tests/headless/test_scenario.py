@@ -62,6 +62,17 @@ def _drop(key: str):
     return f
 
 
+def _shift_x(dx: float):
+    """Move the entry and the whole path by dx along world x (the tool could still reach the path)."""
+
+    def f(d: dict) -> None:
+        d["entry"]["point_m"][0] += dx
+        for p in d["path_m"]:
+            p[0] += dx
+
+    return f
+
+
 def _set(path: str, value: Any):
     def f(d: dict) -> None:
         *head, last = path.split(".")
@@ -188,6 +199,9 @@ def _one_error_line(err: str) -> str:
         ("missing entry", _drop("entry"), "entry: missing required field"),
         ("zero axis", _set("entry.axis", [0.0, 0.0, 0.0]), "entry.axis"),
         ("bad override", _set("controller", {"eps_m": 0.1}), "controller.eps_m"),
+        ("entry out of the arm's reach", _shift_x(0.9), "error: entry: "),
+        ("NaN speed", _set("speed_m_s", float("nan")), "speed_m_s"),
+        ("infinite insertion", _set("entry.insertion_m", float("inf")), "entry.insertion_m"),
     ],
 )
 def test_cli_bad_scenario_prints_one_error_line(tmp_path: Path, capsys, label: str, mutate, fragment: str) -> None:

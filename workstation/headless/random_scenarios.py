@@ -76,12 +76,22 @@ def random_path(rng: np.random.Generator, point: np.ndarray, axis: np.ndarray, s
     return np.vstack(seg)
 
 
+#: Paths are redrawn until every point is this far from the entry [m]: the tool's tip reaches
+#: ~33–121 mm from the RCM (snake length; shaft length), with a few mm to spare.
+PATH_DISTANCE_RANGE_M = (0.036, 0.115)
+
+
 def random_scenario(seed: int, shape: str | None = None) -> dict[str, Any]:
     """A scenario dict (see ``headless.scenario``) drawn from ``seed``."""
     rng = np.random.default_rng(seed)
     shape = shape or SHAPES[seed % len(SHAPES)]
     point, axis = random_entry(rng)
-    path = random_path(rng, point, axis, shape)
+    lo, hi = PATH_DISTANCE_RANGE_M
+    for _ in range(100):
+        path = random_path(rng, point, axis, shape)
+        dist = np.linalg.norm(path - point, axis=1)
+        if dist.min() >= lo and dist.max() <= hi:
+            break
     return {
         "name": f"random_{shape}_{seed}",
         "rate_hz": 125,

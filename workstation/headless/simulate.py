@@ -340,8 +340,14 @@ def main_simulate(scenario_path: str, out: str | None, allow_lag: bool = False) 
         sc = load_scenario(scenario_path)
         t0 = time.perf_counter()
         summary, _ = run(sc, out, allow_lag=allow_lag)
-    except (ScenarioError, SimulationError, DockingError) as exc:
+    except (ScenarioError, SimulationError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except DockingError as exc:
+        print(f"error: entry: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: cannot write the outputs to {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     print(summary.table())
     print(
