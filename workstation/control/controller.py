@@ -18,6 +18,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -146,8 +147,7 @@ class ControllerSettings:
             raise bad("posture_gain_per_s", f"must be in [0, 10] 1/s, got {self.posture_gain_per_s}")
 
 
-@dataclass(frozen=True, slots=True)
-class StepResult:
+class StepResult(NamedTuple):
     """Outcome of one control step.
 
     Attributes:
@@ -209,7 +209,7 @@ class Controller:
             SingularityMargins(0.1),
         ]
         self.n_rows = sum(c.n_rows for c in self.row_constraints)
-        self._e_cable = np.eye(7)[6:7]
+        self._wp_e_cable = s.posture_weight * np.eye(7)[6:7]
         #: A step whose true RCM distance exceeds this is shortened. The rows' polygon has its
         #: vertices at 98 % of ε (``rcm.LINEARIZATION_MARGIN``); the guard sits halfway to ε.
         self._rcm_guard_m = s.eps_m * (1.0 - 0.5 * LINEARIZATION_MARGIN)
@@ -272,8 +272,9 @@ class Controller:
         v = S.posture_speed_max_m_s * dt_s
         d_cable = min(max(k * dt_s * (S.cable_preferred_m - float(q[6])), -v), v)
         d_shaft = min(max(k * dt_s * (self._s_mid - cp.s), -v), v)
-        J = np.concatenate((st.J_tip, wc * (E @ cp.J_c), wp * self._e_cable, wp * cp.ds_dq[None, :]))
-        d = np.concatenate((target_m - st.p_tip, wc * (E @ cp.u), (wp * d_cable, wp * d_shaft)))
+        EM = wc * (E @ cp.J_c_u) if cp.J_c_u is not None else wc * (E @ np.column_stack((cp.J_c, cp.u)))
+        J = np.concatenate((st.J_tip, EM[:, :7], self._wp_e_cable, wp * cp.ds_dq[None, :]))
+        d = np.concatenate((target_m - st.p_tip, EM[:, 7], (wp * d_cable, wp * d_shaft)))
         prob = QpProblem(J=J, dpos=d, W=self.W, G=G, lo=lo, hi=hi, x_lo=x_lo, x_hi=x_hi)
         return prob, ctx
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import enum
 import time
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import piqp
@@ -39,8 +39,7 @@ class QpStatus(enum.StrEnum):
     INVALID = "invalid"
 
 
-@dataclass(frozen=True, slots=True)
-class QpProblem:
+class QpProblem(NamedTuple):
     """One frame's QP in SI units.
 
     Attributes:
@@ -103,8 +102,7 @@ class QpProblem:
         )
 
 
-@dataclass(frozen=True, slots=True)
-class QpResult:
+class QpResult(NamedTuple):
     """Outcome of one solve. ``dq`` is all zeros unless ``status`` is SOLVED."""
 
     status: QpStatus

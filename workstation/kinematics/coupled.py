@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -69,8 +70,7 @@ class ToolGeometry:
         return T
 
 
-@dataclass(frozen=True, slots=True)
-class CoupledState:
+class CoupledState(NamedTuple):
     """Kinematic quantities of the coupled robot at one configuration (world frame, SI).
 
     Attributes:
@@ -92,8 +92,7 @@ class CoupledState:
     J_tip: FloatArray
 
 
-@dataclass(frozen=True, slots=True)
-class ClosestPoint:
+class ClosestPoint(NamedTuple):
     """The shaft-axis point closest to the RCM point ``r``.
 
     Attributes:
@@ -103,6 +102,7 @@ class ClosestPoint:
         J_c: ``∂c/∂q``. Shape (3, 7).
         ds_dq: ``∂s/∂q``. Shape (7,).
         da_dq: ``∂a/∂q`` of the shaft axis. Shape (3, 7).
+        J_c_u: ``[J_c | u]`` side by side (None unless made by ``linearize``). Shape (3, 8).
     """
 
     c: FloatArray
@@ -111,6 +111,7 @@ class ClosestPoint:
     J_c: FloatArray
     ds_dq: FloatArray
     da_dq: FloatArray
+    J_c_u: FloatArray | None = None
 
     @property
     def distance_m(self) -> float:
@@ -233,13 +234,16 @@ class CoupledRobot:
             p_tip=np.array((tx, ty, tz)),
             J_tip=np.array(J).reshape(3, 7),
         )
+        # [J_c | u] in one array so the RCM rows and the centering task each take one product.
+        J_c_u = np.array((*Jc[0:7], rx - cx, *Jc[7:14], ry - cy, *Jc[14:21], rz - cz)).reshape(3, 8)
         cp = ClosestPoint(
             c=np.array((cx, cy, cz)),
             s=s,
-            u=np.array((rx - cx, ry - cy, rz - cz)),
-            J_c=np.array(Jc).reshape(3, 7),
+            u=J_c_u[:, 7],
+            J_c=J_c_u[:, :7],
             ds_dq=np.array(ds),
             da_dq=np.array(da).reshape(3, 7),
+            J_c_u=J_c_u,
         )
         return state, cp
 

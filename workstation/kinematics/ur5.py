@@ -17,7 +17,7 @@ this machine that is ~4× faster for a 6-link chain (architecture doc, performan
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -86,8 +86,7 @@ def fk_flange(q: FloatArray) -> FloatArray:
     return fk_all(q)[6]
 
 
-@dataclass(frozen=True, slots=True)
-class ArmKinematics:
+class ArmKinematics(NamedTuple):
     """What the controller needs of the arm at one configuration.
 
     Attributes:

@@ -13,8 +13,7 @@ numerically), the bound is relaxed to "do not get worse": the constraint never d
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,8 +23,7 @@ from workstation.kinematics.coupled import ClosestPoint, CoupledState
 FloatArray = NDArray[np.float64]
 
 
-@dataclass(frozen=True, slots=True)
-class StepContext:
+class StepContext(NamedTuple):
     """Everything a constraint may need at one linearization point (world frame, SI).
 
     Attributes:
@@ -53,8 +51,7 @@ class StepContext:
     E: FloatArray
 
 
-@dataclass(frozen=True, slots=True)
-class Rows:
+class Rows(NamedTuple):
     """Two-sided linear rows ``lo ≤ G Δq ≤ hi``."""
 
     G: FloatArray
@@ -62,8 +59,7 @@ class Rows:
     hi: FloatArray
 
 
-@dataclass(frozen=True, slots=True)
-class Box:
+class Box(NamedTuple):
     """Bounds on the step itself, ``lo ≤ Δq ≤ hi``. Shape (7,) each."""
 
     lo: FloatArray

@@ -16,6 +16,9 @@ import numpy as np
 
 from workstation.control.constraints.base import Rows, StepContext
 
+_INF1 = np.array([np.inf])
+_INF1.flags.writeable = False
+
 
 class EntryCone:
     name = "entry_cone"
@@ -32,5 +35,5 @@ class EntryCone:
         return Rows(
             G=(n @ ctx.closest.da_dq)[None, :],
             lo=np.array((min(self._cos - float(n @ ctx.state.axis), 0.0),)),
-            hi=np.array([np.inf]),
+            hi=_INF1,
         )

@@ -81,8 +81,11 @@ class RcmPolygon:
     def rows(self, ctx: StepContext) -> Rows:
         cp = ctx.closest
         V = self.normals(ctx.E)
-        G = V @ cp.J_c
-        vu = V @ cp.u
+        if cp.J_c_u is not None:
+            M = V @ cp.J_c_u
+            G, vu = M[:, :7], M[:, 7]
+        else:
+            G, vu = V @ cp.J_c, V @ cp.u
         # Outside the polygon already (a disturbance, or the second-order error of the last
         # step): enlarge it to contain the current point less a small recovery, so the step may
         # not move farther out in any direction and creeps back in without a jump. Relaxing each
