@@ -1,0 +1,595 @@
+"""The control service: one fixed-rate loop that owns the robot (issue 3, architecture "one picture").
+
+Per period ``k`` (nominal period ``T = 1 / rate_hz``):
+
+1. apply pending requests posted by other threads (e-stop, enable, new entry, new settings);
+2. ``read()`` the driver: ``q`` and the physical tip;
+3. move the reference ``p_ref`` toward the goal by at most ``v_max · T`` (the tip speed limit):
+   the goal is the posted target, or the point at arc length ``s`` of a running path
+   (``s`` advances by ``v · T`` once the reference has reached the path);
+4. if motion is enabled and no e-stop is latched: ``Controller.step(q, p_ref, T)``; a solved
+   step is commanded, a failed one holds (nothing is commanded, the reference does not advance);
+5. publish an immutable ``Snapshot`` (atomic reference swap; readers never block the loop).
+
+While disabled the reference follows the measured (model) tip, so enabling never jumps.
+
+Threading: the loop thread is the only caller of the driver and the controller. Other threads
+call the public methods, which take a short lock to post requests; the loop takes the same lock
+once per period to copy them. Commands that move the robot need the control lease
+(``take_control``); ``estop`` is open to every client.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from enum import StrEnum
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+from workstation.control.controller import Controller, ControllerSettings
+from workstation.control.docking import dock
+from workstation.control.trajectory import Polyline
+from workstation.kinematics.coupled import CoupledRobot
+from workstation.kinematics.snake import load_default
+from workstation.scene.anatomy import DEFAULT_ANATOMY, Anatomy
+from workstation.service.sim_driver import SimDriver
+
+FloatArray = NDArray[np.float64]
+
+#: Default straight shaft beyond the screw hole at docking [m] (the seed scenario's 4 cm).
+DEFAULT_INSERTION_M = 0.04
+
+
+class ServiceError(RuntimeError):
+    """A request the service refuses; the message says why (shown to the operator)."""
+
+
+class NotHolderError(ServiceError):
+    """The caller does not hold the control lease."""
+
+
+class Mode(StrEnum):
+    """What the loop is doing."""
+
+    DISABLED = "disabled"  # motion not enabled: nothing is commanded
+    IDLE = "idle"  # enabled, reference at the goal
+    TRACKING = "tracking"  # enabled, reference moving toward a posted target
+    PATH = "path"  # enabled, running a path
+    HOLD = "hold"  # enabled, the last solve failed: holding still
+    ESTOP = "estop"  # e-stop latched
+
+
+def _ro(a: FloatArray | Sequence[float]) -> FloatArray:
+    out = np.array(a, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    """Immutable state of the service after one period (world frame, SI units).
+
+    Attributes:
+        seq: period counter (0 = before the first period).
+        t_s: time since the loop started [s].
+        q: configuration, 6 joints [rad] + cable [m]. Shape (7,).
+        tip_m: tip of the physical snake (the driver's measurement) [m]. Shape (3,).
+        model_tip_m: tip of the fitted model at ``q`` [m]. Shape (3,).
+        target_m: the goal the reference is moving toward (posted target or path point) [m].
+        reference_m: the rate-limited reference handed to the controller [m]. Shape (3,).
+        tip_error_m: ``|tip_m − reference_m|`` [m].
+        rcm_m: the RCM point (center of the current screw hole) [m]. Shape (3,).
+        entry_axis: the hole's unit axis into the body. Shape (3,).
+        rcm_distance_m: distance of the shaft axis from ``rcm_m`` [m].
+        eps_m: the RCM tolerance ε [m].
+        cable_m: cable displacement ``q_sdm`` [m].
+        status: solver status of the last step ("solved", ..., or "none" when not stepping).
+        message: why the last step held (empty when it did not).
+        solve_us: QP time of the last step [µs].
+        step_us: wall time of the last controller step [µs].
+        period_s: the last measured loop period [s].
+        period_mean_s: mean period over the last second [s].
+        period_max_s: largest period over the last second [s].
+        rate_hz: nominal loop rate [Hz].
+        mode: ``Mode`` value.
+        enabled: motion enabled by the operator.
+        estop: e-stop latched.
+        holder: id of the client holding control, or None.
+        hole_index: index of the screw hole the tool is docked in (``Anatomy.holes()``).
+        path_progress: fraction of the running path done (0..1; 0 when none).
+        tip_speed_m_s: the tip speed limit in force [m/s].
+        held_steps: failed (held) steps since start.
+    """
+
+    seq: int
+    t_s: float
+    q: FloatArray
+    tip_m: FloatArray
+    model_tip_m: FloatArray
+    target_m: FloatArray
+    reference_m: FloatArray
+    tip_error_m: float
+    rcm_m: FloatArray
+    entry_axis: FloatArray
+    rcm_distance_m: float
+    eps_m: float
+    cable_m: float
+    status: str
+    message: str
+    solve_us: float
+    step_us: float
+    period_s: float
+    period_mean_s: float
+    period_max_s: float
+    rate_hz: float
+    mode: str
+    enabled: bool
+    estop: bool
+    holder: str | None
+    hole_index: int
+    path_progress: float
+    tip_speed_m_s: float
+    held_steps: int
+
+
+@lru_cache(maxsize=16)
+def _dock_cached(hole_index: int, insertion_m: float, anatomy: Anatomy) -> tuple[float, ...]:
+    robot = CoupledRobot(load_default())
+    h = anatomy.holes()[hole_index]
+    return tuple(dock(robot, np.asarray(h.point_m), np.asarray(h.axis), insertion_m).q.tolist())
+
+
+def docked_q(
+    hole_index: int, insertion_m: float = DEFAULT_INSERTION_M, anatomy: Anatomy = DEFAULT_ANATOMY
+) -> FloatArray:
+    """Docked configuration for a screw hole (numeric IK, ~3.5 s; cached per process). Shape (7,)."""
+    return np.array(_dock_cached(hole_index, insertion_m, anatomy))
+
+
+@dataclass
+class _Path:
+    line: Polyline
+    speed_m_s: float
+    s_m: float = 0.0
+    reached_start: bool = False
+
+
+class ControlService:
+    """The fixed-rate control loop and its request interface.
+
+    Args:
+        rate_hz: loop rate (125 Hz CB3, 500 Hz e-Series).
+        anatomy: the cup, holes and lesion.
+        hole_index: screw hole to dock into at start.
+        insertion_m: straight shaft beyond the hole at docking [m].
+        settings: controller settings (the controller's defaults if None).
+        spin_s: the loop sleeps until this long before each deadline, then spins [s]
+            (trades CPU for timing precision; 0 = sleep only).
+        record_periods: keep every measured period (for the jitter benchmark).
+    """
+
+    def __init__(
+        self,
+        rate_hz: float = 125.0,
+        anatomy: Anatomy = DEFAULT_ANATOMY,
+        hole_index: int | None = None,
+        insertion_m: float = DEFAULT_INSERTION_M,
+        settings: ControllerSettings | None = None,
+        spin_s: float = 0.0003,
+        record_periods: bool = False,
+    ) -> None:
+        if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):
+            raise ServiceError(f"rate must be in [1, 1000] Hz, got {rate_hz}")
+        self.rate_hz = float(rate_hz)
+        self.period_s = 1.0 / self.rate_hz
+        self.anatomy = anatomy
+        self.holes = anatomy.holes()
+        self.insertion_m = insertion_m
+        self.spin_s = spin_s
+        self.robot = CoupledRobot(load_default())
+        idx = anatomy.lesion_hole if hole_index is None else hole_index
+        self._check_hole(idx)
+        self._hole_index = idx
+        hole = self.holes[idx]
+        self._settings = settings or ControllerSettings()
+        self.controller = Controller(self.robot, hole.point_m, hole.axis, self._settings)
+        self.driver = SimDriver(self.robot, docked_q(idx, insertion_m, anatomy))
+
+        self._lock = threading.Lock()
+        # Requests (written under the lock by any thread, consumed by the loop).
+        self._holder: str | None = None
+        self._enabled = False
+        self._estop = False
+        self._goal: FloatArray | None = None
+        self._path: _Path | None = None
+        self._pending_entry: tuple[int, FloatArray] | None = None
+        self._pending_controller: Controller | None = None
+        # Loop-owned state.
+        st = self.driver.read()
+        model_tip = self.robot.evaluate(np.array(st.q)).p_tip
+        self._ref = np.array(model_tip)
+        self._seq = 0
+        self._held = 0
+        self._t_start = time.perf_counter()
+        self._last_tick: float | None = None
+        self._periods: deque[float] = deque(maxlen=max(2, int(self.rate_hz)))
+        self.period_log: list[float] | None = [] if record_periods else None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._listeners: list[Callable[[Snapshot], None]] = []
+        #: Who pressed the e-stop last (None: a local caller).
+        self.estop_by: str | None = None
+        self._snapshot = self._make_snapshot(st.q, st.tip_m, model_tip, None, "none", "", 0.0, 0.0, Mode.DISABLED)
+
+    # ---------------------------------------------------------------- reading -----------------
+    def snapshot(self) -> Snapshot:
+        """The latest published state (never blocks)."""
+        return self._snapshot
+
+    @property
+    def holder(self) -> str | None:
+        return self._holder
+
+    @property
+    def settings(self) -> ControllerSettings:
+        return self._settings
+
+    # ---------------------------------------------------------------- lease -------------------
+    def take_control(self, client_id: str) -> None:
+        """Take the control lease; raises ``NotHolderError`` if another client holds it."""
+        with self._lock:
+            if self._holder is not None and self._holder != client_id:
+                raise NotHolderError(f"control is held by {self._holder}")
+            self._holder = client_id
+
+    def release_control(self, client_id: str) -> None:
+        """Give the lease back; motion is disabled and a running path stops."""
+        with self._lock:
+            self._require(client_id)
+            self._release_locked()
+
+    def client_disconnected(self, client_id: str) -> None:
+        """A client went away: if it held control, release it and stop motion."""
+        with self._lock:
+            if self._holder == client_id:
+                self._release_locked()
+
+    def _release_locked(self) -> None:
+        self._holder = None
+        self._enabled = False
+        self._path = None
+        self._goal = None
+
+    def _require(self, client_id: str) -> None:
+        if self._holder != client_id:
+            who = "nobody" if self._holder is None else self._holder
+            raise NotHolderError(f"{client_id} does not hold control (held by {who}); take control first")
+
+    # ---------------------------------------------------------------- motion ------------------
+    def enable(self, client_id: str) -> None:
+        """Enable motion (the holder only; refused while the e-stop is latched)."""
+        with self._lock:
+            self._require(client_id)
+            if self._estop:
+                raise ServiceError("e-stop is latched: reset it first")
+            self._enabled = True
+
+    def disable(self, client_id: str) -> None:
+        """Disable motion (the holder only): the robot stops where it is."""
+        with self._lock:
+            self._require(client_id)
+            self._enabled = False
+            self._path = None
+            self._goal = None
+
+    def estop(self, client_id: str | None = None) -> None:
+        """Stop at once and latch (anyone may press it): disables motion and drops targets/paths."""
+        with self._lock:
+            self._estop = True
+            self._enabled = False
+            self._path = None
+            self._goal = None
+            self.estop_by = client_id
+
+    def reset_estop(self, client_id: str) -> None:
+        """Clear the e-stop latch (the holder only); motion stays disabled until ``enable``."""
+        with self._lock:
+            self._require(client_id)
+            self._estop = False
+
+    def set_target(self, client_id: str, target_m: Sequence[float] | FloatArray) -> None:
+        """Post a tip target [m] (world); stops a running path. The reference moves toward it."""
+        p = np.asarray(target_m, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ServiceError(f"target must be 3 finite numbers [m], got {target_m}")
+        with self._lock:
+            self._require(client_id)
+            self._goal = p.copy()
+            self._path = None
+
+    def run_path(
+        self,
+        client_id: str,
+        points_m: FloatArray | Sequence[Sequence[float]],
+        speed_m_s: float | None = None,
+        closed: bool = False,
+    ) -> None:
+        """Run a polyline path once: approach its first point, then follow it at ``speed_m_s``.
+
+        The speed is capped by the tip speed limit (default: the limit itself).
+        """
+        vmax = self._settings.tip_speed_max_m_s
+        v = vmax if speed_m_s is None else float(speed_m_s)
+        if not (math.isfinite(v) and v > 0):
+            raise ServiceError(f"path speed must be positive [m/s], got {speed_m_s}")
+        try:
+            line = Polyline.through(np.asarray(points_m, dtype=float), closed=closed)
+        except ValueError as exc:
+            raise ServiceError(str(exc)) from None
+        with self._lock:
+            self._require(client_id)
+            self._path = _Path(line, min(v, vmax))
+            self._goal = None
+
+    def stop_path(self, client_id: str) -> None:
+        """Stop a running path; the reference stays where it is."""
+        with self._lock:
+            self._require(client_id)
+            self._path = None
+            self._goal = None
+
+    # ---------------------------------------------------------------- configuration -----------
+    def redock(self, client_id: str, hole_index: int) -> None:
+        """Dock into another screw hole (the holder only, and only while motion is disabled).
+
+        Runs the docking IK in the caller's thread (seconds, first time per hole); the loop then
+        switches the controller's RCM and moves the simulated arm to the docked configuration.
+        """
+        self._check_hole(hole_index)
+        with self._lock:
+            self._require(client_id)
+            if self._enabled:
+                raise ServiceError("disable motion before re-docking")
+        q = docked_q(hole_index, self.insertion_m, self.anatomy)
+        with self._lock:
+            self._require(client_id)
+            if self._enabled:
+                raise ServiceError("disable motion before re-docking")
+            self._pending_entry = (hole_index, q)
+            self._path = None
+            self._goal = None
+
+    def update_settings(self, client_id: str, **changes: float | int) -> ControllerSettings:
+        """Change controller settings (e.g. ``tip_speed_max_m_s``, ``eps_m``, ``polygon_sides``).
+
+        Validated by ``ControllerSettings``; the new controller is built here and swapped in by
+        the loop at the next period boundary. Returns the new settings.
+        """
+        with self._lock:
+            self._require(client_id)
+        try:
+            new = replace(self._settings, **changes)  # type: ignore[arg-type]
+        except (ValueError, TypeError) as exc:
+            raise ServiceError(str(exc)) from None
+        hole = self.holes[self._pending_entry[0] if self._pending_entry else self._hole_index]
+        ctrl = Controller(self.robot, hole.point_m, hole.axis, new)
+        with self._lock:
+            self._settings = new
+            self._pending_controller = ctrl
+        return new
+
+    def _check_hole(self, hole_index: int) -> None:
+        if not (isinstance(hole_index, int) and 0 <= hole_index < len(self.holes)):
+            raise ServiceError(f"hole index must be in 0..{len(self.holes) - 1}, got {hole_index!r}")
+
+    # ---------------------------------------------------------------- the loop ----------------
+    def add_listener(self, fn: Callable[[Snapshot], None]) -> None:
+        """Call ``fn(snapshot)`` on the loop thread after each period (must be ~µs; tests only)."""
+        self._listeners.append(fn)
+
+    def tick(self, now_s: float | None = None) -> Snapshot:
+        """Run one period (the loop calls this; tests may call it directly without the thread)."""
+        now = time.perf_counter() if now_s is None else now_s
+        if self._last_tick is not None:
+            self._periods.append(now - self._last_tick)
+            if self.period_log is not None:
+                self.period_log.append(now - self._last_tick)
+        self._last_tick = now
+        dt = self.period_s
+        with self._lock:
+            estop = self._estop
+            enabled = self._enabled and not estop
+            goal = self._goal
+            path = self._path
+            entry = self._pending_entry
+            self._pending_entry = None
+            new_ctrl = self._pending_controller
+            self._pending_controller = None
+            vmax = self._settings.tip_speed_max_m_s
+        if entry is not None:
+            idx, q_dock = entry
+            hole = self.holes[idx]
+            self._hole_index = idx
+            self.controller.set_entry(hole.point_m, hole.axis)
+            self.driver.command(q_dock)
+        if new_ctrl is not None:
+            self.controller = new_ctrl
+            self.controller.set_entry(self.holes[self._hole_index].point_m, self.holes[self._hole_index].axis)
+        st = self.driver.read()
+        q = np.array(st.q)
+        res = None
+        target = self._ref.copy()
+        if not enabled:
+            mode = Mode.ESTOP if estop else Mode.DISABLED
+            self._ref = self.robot.evaluate(q).p_tip.copy()
+            target = self._ref.copy() if goal is None else goal
+        else:
+            ref_next, target, path_state, path_done = self._advance_reference(goal, path, vmax, dt)
+            mode = Mode.PATH if path is not None else (Mode.IDLE if goal is None else Mode.TRACKING)
+            res = self.controller.step(q, ref_next, dt)
+            if res.ok:
+                self._ref = ref_next
+                if path is not None:
+                    path.s_m, path.reached_start = path_state
+                self.driver.command(res.q_next)
+                st = self.driver.read()
+                q = np.array(st.q)
+                if path_done:
+                    with self._lock:
+                        if self._path is path:
+                            self._path = None
+                            self._goal = self._ref.copy()
+            else:
+                self._held += 1
+                mode = Mode.HOLD
+            if mode is Mode.TRACKING and goal is not None and float(np.linalg.norm(goal - self._ref)) < 1e-12:
+                mode = Mode.IDLE
+        model_tip = self.robot.evaluate(q).p_tip
+        status = "none" if res is None else res.status.value
+        snap = self._make_snapshot(
+            st.q,
+            st.tip_m,
+            model_tip,
+            target,
+            status,
+            "" if res is None else res.message,
+            0.0 if res is None else res.solve_us,
+            0.0 if res is None else res.step_us,
+            mode,
+            path,
+            now,
+        )
+        self._snapshot = snap
+        for fn in self._listeners:
+            fn(snap)
+        return snap
+
+    def _advance_reference(
+        self, goal: FloatArray | None, path: _Path | None, vmax: float, dt: float
+    ) -> tuple[FloatArray, FloatArray, tuple[float, bool], bool]:
+        """Next reference (moved ≤ v·dt), the goal it moves toward, the path's next
+        ``(s_m, reached_start)`` (applied only if the step succeeds), and whether the path ends."""
+        ref = self._ref
+        if path is None:
+            g = ref if goal is None else goal
+            return _toward(ref, g, vmax * dt), g, (0.0, False), False
+        v = path.speed_m_s
+        s, reached = path.s_m, path.reached_start
+        if not reached:
+            g = path.line.at(0.0)
+            nxt = _toward(ref, g, v * dt)
+            return nxt, g, (s, bool(np.linalg.norm(nxt - g) < 1e-12)), False
+        s = min(s + v * dt, path.line.length_m)
+        g = path.line.at(s)
+        return g, g, (s, True), s >= path.line.length_m
+
+    def _make_snapshot(
+        self,
+        q: FloatArray,
+        tip: FloatArray,
+        model_tip: FloatArray,
+        target: FloatArray | None,
+        status: str,
+        message: str,
+        solve_us: float,
+        step_us: float,
+        mode: Mode,
+        path: _Path | None = None,
+        now: float | None = None,
+    ) -> Snapshot:
+        hole = self.holes[self._hole_index]
+        periods = self._periods
+        progress = 0.0
+        if path is not None and path.line.length_m > 0:
+            progress = path.s_m / path.line.length_m
+        ref = self._ref
+        seq = self._seq
+        self._seq += 1
+        return Snapshot(
+            seq=seq,
+            t_s=(time.perf_counter() if now is None else now) - self._t_start,
+            q=_ro(q),
+            tip_m=_ro(tip),
+            model_tip_m=_ro(model_tip),
+            target_m=_ro(ref if target is None else target),
+            reference_m=_ro(ref),
+            tip_error_m=float(np.linalg.norm(np.asarray(tip) - ref)),
+            rcm_m=_ro(hole.point_m),
+            entry_axis=_ro(hole.axis),
+            rcm_distance_m=self.robot.rcm_distance(np.asarray(q), np.asarray(hole.point_m)),
+            eps_m=self.controller.settings.eps_m,
+            cable_m=float(q[6]),
+            status=status,
+            message=message,
+            solve_us=solve_us,
+            step_us=step_us,
+            period_s=periods[-1] if periods else 0.0,
+            period_mean_s=sum(periods) / len(periods) if periods else 0.0,
+            period_max_s=max(periods) if periods else 0.0,
+            rate_hz=self.rate_hz,
+            mode=mode.value,
+            enabled=self._enabled,
+            estop=self._estop,
+            holder=self._holder,
+            hole_index=self._hole_index,
+            path_progress=progress,
+            tip_speed_m_s=self._settings.tip_speed_max_m_s,
+            held_steps=self._held,
+        )
+
+    def start(self) -> None:
+        """Start the loop thread (idempotent)."""
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop the loop thread and wait for it."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _run(self) -> None:
+        """Absolute-deadline schedule: period k starts at ``t0 + k T``; a late period is not made up."""
+        T = self.period_s
+        spin = self.spin_s
+        t0 = time.perf_counter()
+        self._t_start = t0
+        self._last_tick = None
+        k = 0
+        while not self._stop.is_set():
+            self.tick()
+            k += 1
+            deadline = t0 + k * T
+            now = time.perf_counter()
+            if now > deadline:  # missed: skip to the next free slot
+                k = int((now - t0) / T) + 1
+                deadline = t0 + k * T
+            rest = deadline - now - spin
+            if rest > 0:
+                time.sleep(rest)
+            while time.perf_counter() < deadline:
+                pass
+
+
+def _toward(p: FloatArray, goal: FloatArray, max_step_m: float) -> FloatArray:
+    """``p`` moved toward ``goal`` by at most ``max_step_m`` [m]."""
+    d = goal - p
+    n = float(np.linalg.norm(d))
+    if n <= max_step_m:
+        return np.array(goal, dtype=float)
+    return p + d * (max_step_m / n)
