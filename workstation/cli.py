@@ -1,4 +1,4 @@
-"""The ``workstation`` command: ``simulate`` and ``calibrate`` (``serve`` arrives with the scene)."""
+"""The ``workstation`` command: ``serve`` (the browser workstation), ``simulate`` and ``calibrate``."""
 
 from __future__ import annotations
 
@@ -13,6 +13,10 @@ SEED_SCENARIO = REPO_ROOT / "assets" / "scenarios" / "seed_lesion.json"
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="workstation", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
+    srv = sub.add_parser("serve", help="run the browser workstation (simulated robot) until Ctrl-C")
+    srv.add_argument("--host", default="127.0.0.1", help="address of the scene server (default 127.0.0.1)")
+    srv.add_argument("--port", type=int, default=8080, help="port of the scene server (default 8080)")
+    srv.add_argument("--rate", type=float, default=125.0, help="control loop rate [Hz] (125 CB3, 500 e-Series)")
     sim = sub.add_parser("simulate", help="run a scenario headless against the simulated plant snake")
     sim.add_argument(
         "scenario",
@@ -29,6 +33,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "serve":
+        from workstation.service.serve import main_serve
+
+        return main_serve(args.host, args.port, args.rate)
     if args.command == "simulate":
         from workstation.headless.simulate import main_simulate
 
