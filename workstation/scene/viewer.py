@@ -47,6 +47,8 @@ SEED_SCENARIO = Path(__file__).resolve().parents[2] / "assets" / "scenarios" / "
 
 #: Tube cross-section vertices of the snake mesh.
 TUBE_SIDES = 12
+#: The scene thread does not move the gizmo this long after a client's gizmo event [s].
+GIZMO_QUIET_S = 0.5
 #: Seconds of history in the live plot and the tip trace.
 HISTORY_S = 10.0
 
@@ -150,6 +152,8 @@ class SceneViewer:
         self._thread: threading.Thread | None = None
         self._dragging: set[int] = set()
         self._gizmo_pos = np.zeros(3)
+        self._gizmo_lock = threading.Lock()
+        self._gizmo_event_t = 0.0
         self._build_scene()
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
@@ -192,8 +196,8 @@ class SceneViewer:
         verts, faces = tube_mesh(self.plant.backbone(0.0), r_tube)
         self.snake = sc.add_mesh_simple("/tool/snakebase/snake", verts, faces, color=(230, 200, 60))
 
-        cup = anat.cup_mesh(self.anatomy)
-        sc.add_mesh_simple("/anatomy/cup", cup.vertices, cup.faces, color=(185, 185, 195), side="double")
+        cup_mesh = anat.cup_mesh(self.anatomy)
+        sc.add_mesh_simple("/anatomy/cup", cup_mesh.vertices, cup_mesh.faces, color=(185, 185, 195), side="double")
         les = anat.lesion_mesh(self.anatomy)
         self.lesion = sc.add_mesh_simple(
             "/anatomy/lesion", les.vertices, les.faces, color=(220, 90, 90), opacity=0.35, side="double"
@@ -218,8 +222,6 @@ class SceneViewer:
         )
         self._gizmo_pos = np.array(snap.target_m)
         self.gizmo.on_update(self._on_gizmo)
-        self.gizmo.on_drag_start(self._on_drag_start)
-        self.gizmo.on_drag_end(self._on_drag_end)
         self._show_path(self.scenario.path_array(), self.scenario.closed)
         self.trace = sc.add_line_segments(
             "/trace", np.zeros((1, 2, 3)) + snap.tip_m, colors=(40, 120, 255), thickness=2.0, thickness_units="screen"
@@ -251,11 +253,18 @@ class SceneViewer:
         self.eps_cyl.color = rcm_color(snap.rcm_distance_m, snap.eps_m)
         self.tip_marker.position = snap.tip_m
         target = np.asarray(snap.target_m)
-        if not self._dragging and float(np.linalg.norm(target - self._gizmo_pos)) > 1e-6:
-            self.gizmo.position = target
-            self._gizmo_pos = target.copy()
+        with self._gizmo_lock:
+            quiet = time.monotonic() - self._gizmo_event_t > GIZMO_QUIET_S
+            if quiet and not self._dragging and float(np.linalg.norm(target - self._gizmo_pos)) > 1e-6:
+                self.gizmo.position = target
+                self._gizmo_pos = target.copy()
 
     # ---------------------------------------------------------------- target sources ----------
+    @property
+    def gizmo_event_t(self) -> float:
+        """``time.monotonic()`` of the last gizmo event from any client [s]."""
+        return self._gizmo_event_t
+
     def _holder_or_tell(self, client: viser.ClientHandle | None, client_id: int | None) -> bool:
         """True if ``client_id`` holds control; otherwise tell that client who does."""
         if client_id is None:
@@ -272,19 +281,28 @@ class SceneViewer:
             )
         return False
 
-    def _on_drag_start(self, ev: Any) -> None:
-        if ev.client_id is not None:
-            self._dragging.add(ev.client_id)
-
-    def _on_drag_end(self, ev: Any) -> None:
-        self._dragging.discard(ev.client_id)
-
     def _on_gizmo(self, ev: Any) -> None:
-        pos = np.asarray(self.gizmo.position, dtype=float)
-        if not self._holder_or_tell(ev.client, ev.client_id):
-            self.gizmo.position = self.service.snapshot().target_m  # undo a viewer's drag
-            return
-        self._gizmo_pos = pos.copy()
+        """Gizmo drags: the holder's move the target, a viewer's are undone.
+
+        viser runs sync callbacks on a thread pool, so the phases may run out of order; the
+        scene thread leaves the gizmo alone while any client drags it or for ``GIZMO_QUIET_S``
+        after its last event, so it never overwrites a pose that just arrived.
+        """
+        with self._gizmo_lock:
+            self._gizmo_event_t = time.monotonic()
+            if ev.phase == "start" and ev.client_id is not None:
+                self._dragging.add(ev.client_id)
+            elif ev.phase == "end":
+                self._dragging.discard(ev.client_id)
+            if not self._holder_or_tell(ev.client if ev.phase == "start" else None, ev.client_id):
+                if ev.client_id is not None:
+                    self.gizmo.position = self.service.snapshot().target_m  # undo a viewer's drag
+                    self._gizmo_pos = np.array(self.service.snapshot().target_m)
+                return
+            if ev.phase == "start":
+                return  # the pose arrives with the updates
+            pos = np.asarray(self.gizmo.position, dtype=float)
+            self._gizmo_pos = pos.copy()
         self._post(ev.client, lambda cid: self.service.set_target(cid, pos))
 
     def _on_lesion_click(self, ev: Any) -> None:
