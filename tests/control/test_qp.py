@@ -108,8 +108,9 @@ def test_scaled_problem_has_the_same_objective_in_millimetres() -> None:
     for _ in range(5):
         dq = rng.normal(size=7) * 1e-3
         x = SCALE * dq
-        quad = 0.5 * x @ P @ x + c @ x + SCALE**2 * float(d @ d)
-        assert quad == pytest.approx(SCALE**2 * prob.objective(dq), rel=1e-10)
+        # piqp's cost ½ xᵀPx + cᵀx is half the objective in mm², less its constant ½‖Δpos_mm‖².
+        quad = 0.5 * x @ P @ x + c @ x + 0.5 * SCALE**2 * float(d @ d)
+        assert quad == pytest.approx(0.5 * SCALE**2 * prob.objective(dq), rel=1e-10)
 
 
 # ---------------------------------------------------------------------------------------------

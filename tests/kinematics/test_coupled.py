@@ -97,3 +97,23 @@ def test_tool_frames_follow_the_flange() -> None:
 def test_bad_configuration_is_rejected(bad: np.ndarray) -> None:
     with pytest.raises(KinematicsError):
         ROBOT.state(bad)
+
+
+@settings(max_examples=60, deadline=None)
+@given(q=q_strategy, r=r_strategy)
+def test_fused_linearization_equals_the_separate_calls(q: np.ndarray, r: np.ndarray) -> None:
+    st_, cp = ROBOT.linearize(q, r)
+    st2 = ROBOT.evaluate(q)
+    cp2 = ROBOT.closest_point(st2, r)
+    pairs = [
+        (st_.p_tip, st2.p_tip), (st_.J_tip, st2.J_tip), (st_.axis, st2.axis), (st_.p_shaft_start, st2.p_shaft_start),
+        (st_.p_snakebase, st2.p_snakebase), (st_.arm.z, st2.arm.z), (st_.arm.o, st2.arm.o), (st_.arm.R, st2.arm.R),
+        (st_.arm.p, st2.arm.p), (cp.c, cp2.c), (cp.u, cp2.u), (cp.J_c, cp2.J_c), (cp.ds_dq, cp2.ds_dq),
+        (cp.da_dq, cp2.da_dq),
+    ]  # fmt: skip
+    for a, b in pairs:
+        assert np.allclose(a, b, atol=1e-13)
+    assert cp.s == pytest.approx(cp2.s, abs=1e-13)
+    assert cp.J_c_u is not None and np.array_equal(cp.J_c_u[:, :7], cp.J_c) and np.array_equal(cp.J_c_u[:, 7], cp.u)
+    d, tip = ROBOT.rcm_distance_and_tip(q, r)
+    assert d == pytest.approx(cp2.distance_m, abs=1e-13) and np.allclose(tip, st2.p_tip, atol=1e-13)

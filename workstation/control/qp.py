@@ -11,7 +11,7 @@ so it can be tested without a solver). ``PiqpSolver`` then solves it in *millime
 rows ``G x ≤ 1000 h``. In SI the cost is ~1e-6 and piqp's default tolerances stop ~10 % of a
 step short of the optimum (architecture doc); in mm the solution is accurate to ~1e-9 mm.
 
-piqp solves ``min ½ xᵀ P x + cᵀ x`` with ``P = 2 (JᵀJ + WᵀW)``, ``c = −2 Jᵀ Δpos``. The solver is
+piqp solves ``min ½ xᵀ P x + cᵀ x`` with ``P = JᵀJ + WᵀW``, ``c = −Jᵀ Δpos`` (half the cost). The solver is
 set up once for a shape (n = 7 variables, k rows) and ``update``\\d every frame.
 """
 
@@ -87,10 +87,11 @@ class QpProblem(NamedTuple):
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         """``(P, c, G, h_l, h_u, x_l, x_u)`` in the solver's units (mm, mrad), Fortran order."""
         # piqp takes ±inf bounds as "unbounded".
+        # ½ xᵀ P x + cᵀ x with P = JᵀJ + W², c = −Jᵀ Δpos_mm: half of the cost, same minimizer.
         J = self.J
-        P = 2.0 * (J.T @ J)
-        P.flat[:: P.shape[0] + 1] += 2.0 * self.W * self.W
-        c = -2.0 * SCALE * (self.dpos @ J)
+        P = J.T @ J
+        P.ravel()[:: P.shape[0] + 1] += self.W * self.W
+        c = (-SCALE * self.dpos) @ J
         return (
             P.T,  # symmetric: its transpose is the Fortran-ordered view piqp takes without a copy
             c,
@@ -166,7 +167,8 @@ class PiqpSolver:
                 f"problem shape (n={prob.n}, k={prob.k}) differs from the solver's (n={self.n}, k={self.k})",
             )
         P, c, G, h_l, h_u, x_l, x_u = prob.scaled()
-        if not np.isfinite(P.sum() + c.sum() + G.sum()):
+        # P comes from J as c does, and any NaN or ∞ in J or Δpos reaches c (0 · NaN is NaN).
+        if not np.isfinite(c.sum() + G.sum()):
             return QpResult(QpStatus.INVALID, zero, 0, 0.0, "non-finite Jacobian, target or row in the QP")
         # The bounds are not pre-checked on the hot path: piqp reports contradictory bounds as
         # infeasible, and a NaN bound makes the residual check below fail.

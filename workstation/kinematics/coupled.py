@@ -222,27 +222,60 @@ class CoupledRobot:
             Jc[i], Jc[7 + i], Jc[14 + i] = jx + s * vx + ax * d_i, jy + s * vy + ay * d_i, jz + s * vz + az * d_i
             da[i], da[7 + i], da[14 + i] = vx, vy, vz
         J[6], J[13], J[20] = r00 * dsx + r02 * dsz, r10 * dsx + r12 * dsz, r20 * dsx + r22 * dsz
+        # One array for everything (one allocation instead of fifteen), then views into it.
+        # [J_c | u] sit side by side so the RCM rows and the centering task each take one product.
+        buf = np.array(
+            (
+                *zs,
+                *os_,
+                *R,
+                *fp,  # 0:48 arm
+                ax,
+                ay,
+                az,
+                psx,
+                psy,
+                psz,
+                pbx,
+                pby,
+                pbz,
+                tx,
+                ty,
+                tz,  # 48:60
+                *J,  # 60:81
+                cx,
+                cy,
+                cz,  # 81:84
+                *Jc[0:7],
+                rx - cx,
+                *Jc[7:14],
+                ry - cy,
+                *Jc[14:21],
+                rz - cz,  # 84:108
+                *ds,
+                *da,  # 108:115, 115:136
+            )
+        )
         arm = ur5.ArmKinematics(
-            z=np.array(zs).reshape(6, 3), o=np.array(os_).reshape(6, 3), R=np.array(R).reshape(3, 3), p=np.array(fp)
+            z=buf[0:18].reshape(6, 3), o=buf[18:36].reshape(6, 3), R=buf[36:45].reshape(3, 3), p=buf[45:48]
         )
         state = CoupledState(
             q=q,
             arm=arm,
-            axis=np.array((ax, ay, az)),
-            p_shaft_start=np.array((psx, psy, psz)),
-            p_snakebase=np.array((pbx, pby, pbz)),
-            p_tip=np.array((tx, ty, tz)),
-            J_tip=np.array(J).reshape(3, 7),
+            axis=buf[48:51],
+            p_shaft_start=buf[51:54],
+            p_snakebase=buf[54:57],
+            p_tip=buf[57:60],
+            J_tip=buf[60:81].reshape(3, 7),
         )
-        # [J_c | u] in one array so the RCM rows and the centering task each take one product.
-        J_c_u = np.array((*Jc[0:7], rx - cx, *Jc[7:14], ry - cy, *Jc[14:21], rz - cz)).reshape(3, 8)
+        J_c_u = buf[84:108].reshape(3, 8)
         cp = ClosestPoint(
-            c=np.array((cx, cy, cz)),
+            c=buf[81:84],
             s=s,
             u=J_c_u[:, 7],
             J_c=J_c_u[:, :7],
-            ds_dq=np.array(ds),
-            da_dq=np.array(da).reshape(3, 7),
+            ds_dq=buf[108:115],
+            da_dq=buf[115:136].reshape(3, 7),
             J_c_u=J_c_u,
         )
         return state, cp

@@ -71,11 +71,13 @@ class SingularityMargins:
         if not (0 < margin_rad < 0.5):
             raise ValueError(f"{self.name}: margin must be in (0, 0.5) rad, got {margin_rad}")
         self.margin_rad = margin_rad
+        self._lo0 = np.full(7, -np.inf)
+        self._hi0 = np.full(7, np.inf)
 
     def box(self, ctx: StepContext) -> Box:
         d = self.margin_rad
-        lo = np.full(7, -np.inf)
-        hi = np.full(7, np.inf)
+        lo = self._lo0.copy()
+        hi = self._hi0.copy()
         q3 = float(ctx.q[2])
         if q3 < 0:
             hi[2] = max(-d - q3, 0.0)
