@@ -1,0 +1,601 @@
+"""Loop jitter with two browsers connected and a target being dragged (issue 3, benchmark 6).
+
+Starts the workstation (control service + viser scene, ``start_workstation``) in a child
+process at ``--rate`` Hz, opens ``--clients`` headless Chromium browsers (Debian's
+``/usr/bin/chromium`` through Playwright, each its own browser process and profile), lets the
+first one take control and enable motion through its GUI, then drags the target gizmo from that
+page for ``--seconds``: the page posts the messages viser's client sends for a gizmo drag
+(start, then an update every 1/``--drag-hz`` s along a small circle, then end) through its own
+websocket worker, as the browser tests do. The circle is slow enough (below the tip speed limit)
+that the reference reaches each posted target before the next one, so "the robot responds" has
+one meaning: the first loop period whose snapshot carries the new target and a moved reference.
+
+Measured:
+- loop periods (the service's ``period_log``): error ``|T_k − T|`` median / p99 / max and the
+  share of missed periods (``T_k > 1.5 T``: at least one deadline skipped), for the phase in which
+  the browsers connect and load the scene, and for the drag window;
+- scene updates each client receives: websocket batches (one per server flush) that reach the
+  page's main thread and carry scene-node messages, per second (counted in the page by a hook on
+  the worker's ``onmessage``); and the scene thread's flushes per second on the server;
+- drag latency: the page's send time (``performance.timeOrigin + now()``, wall clock) to the first
+  snapshot with that target and a moved reference (loop thread, ``time.time()``), median / p95 /
+  max; split into page → server callback and server callback → loop.
+
+The workstation runs in its own process so that Playwright's driver traffic does not share its
+GIL. Run: ``python benchmarks/loop_jitter.py [--seconds 60] [--rate 500] [--clients 2]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
+
+#: Scene-node messages (what a scene frame consists of); GUI messages are not counted as scene updates.
+_SCENE_TYPES = [
+    "SetPositionMessage",
+    "SetOrientationMessage",
+    "SceneNodeUpdateMessage",
+    "SetSceneNodeVisibilityMessage",
+    "SetBonePositionMessage",
+    "SetBoneOrientationMessage",
+]
+
+#: Remembers viser's websocket worker (for sending) and counts the batches it hands the page.
+_PAGE_HOOK = """
+(() => {
+  const post = Worker.prototype.postMessage;
+  Worker.prototype.postMessage = function (...args) {
+    window.__viserWorker = this;
+    return post.apply(this, args);
+  };
+  const SCENE = new Set(SCENE_TYPES);
+  window.__batches = [];  // [wall ms, messages, scene-node messages]
+  window.__types = {};
+  const desc = Object.getOwnPropertyDescriptor(Worker.prototype, "onmessage");
+  Object.defineProperty(Worker.prototype, "onmessage", {
+    configurable: true,
+    enumerable: desc.enumerable,
+    get() { return desc.get.call(this); },
+    set(fn) {
+      if (typeof fn !== "function") { desc.set.call(this, fn); return; }
+      desc.set.call(this, function (ev) {
+        const d = ev.data;
+        if (d && d.type === "message_batch") {
+          let s = 0;
+          for (const m of d.messages) {
+            if (SCENE.has(m.type)) s++;
+            window.__types[m.type] = (window.__types[m.type] || 0) + 1;
+          }
+          window.__batches.push([performance.timeOrigin + performance.now(), d.messages.length, s]);
+        }
+        return fn.call(this, ev);
+      });
+    },
+  });
+})();
+""".replace("SCENE_TYPES", json.dumps(_SCENE_TYPES))
+
+#: Drags the target gizmo along a circle from the page (viser's drag messages through its worker).
+_START_DRAG = """
+([c, u, v, r, periodS, hz]) => {
+  // In the page: through the worker, as viser's client sends. In the worker: its own handler.
+  const inPage = typeof window !== "undefined";
+  const send = inPage
+    ? (m) => window.__viserWorker.postMessage({type: "send", message: m})
+    : (m) => self.onmessage({data: {type: "send", message: m}});
+  self.__sends = [];  // [wall ms, x, y, z]
+  send({type: "TransformControlsDragStartMessage", name: "/target", owner: ""});
+  const t0 = performance.now();
+  self.__dragTimer = setInterval(() => {
+    const a = 2 * Math.PI * (performance.now() - t0) / 1000 / periodS;
+    const k1 = r * (Math.cos(a) - 1), k2 = r * Math.sin(a);
+    const p = [0, 1, 2].map((i) => c[i] + k1 * u[i] + k2 * v[i]);
+    send({type: "TransformControlsUpdateMessage", name: "/target", wxyz: [1, 0, 0, 0], position: p, owner: ""});
+    self.__sends.push([performance.timeOrigin + performance.now(), p[0], p[1], p[2]]);
+  }, 1000 / hz);
+}
+"""
+
+_STOP_DRAG = """
+() => {
+  clearInterval(self.__dragTimer);
+  const m = {type: "TransformControlsDragEndMessage", name: "/target", owner: ""};
+  if (typeof window !== "undefined") window.__viserWorker.postMessage({type: "send", message: m});
+  else self.onmessage({data: {type: "send", message: m}});
+  return self.__sends;
+}
+"""
+
+
+# ------------------------------------------------------------------ the workstation (child) ------
+def _child(args: argparse.Namespace) -> None:
+    """Run the workstation; stdin lines: ``mark NAME`` (timestamp + scene flushes), ``stop``."""
+    if args.switch_interval > 0:
+        sys.setswitchinterval(args.switch_interval)
+    import socket
+
+    from workstation.service.serve import start_workstation
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    ws = start_workstation(host="127.0.0.1", port=port, rate_hz=args.rate, scene_hz=args.scene_hz)
+    svc = ws.service
+    svc.period_log = []
+    if args.rt:
+        _set_fifo(svc._thread.native_id)  # type: ignore[union-attr]
+    if args.no_scene_thread:
+        ws.viewer.stop()  # type: ignore[attr-defined]
+    targets: list[tuple[float, float, float, float, bool]] = []  # wall s, target, reference moved
+    last = {"target": b"", "ref": svc.snapshot().reference_m.tobytes()}
+
+    def on_snap(snap: Any) -> None:  # loop thread: a few µs
+        tb = snap.target_m.tobytes()
+        rb = snap.reference_m.tobytes()
+        if tb != last["target"]:
+            last["target"] = tb
+            t = snap.target_m
+            targets.append((time.time(), float(t[0]), float(t[1]), float(t[2]), rb != last["ref"]))
+        last["ref"] = rb
+
+    svc.add_listener(on_snap)
+    received: list[tuple[float, float, float, float]] = []  # wall s, gizmo position (server callback)
+
+    def on_gizmo(ev: Any) -> None:
+        if ev.phase == "update":
+            p = ev.target.position
+            received.append((time.time(), float(p[0]), float(p[1]), float(p[2])))
+
+    ws.viewer.gizmo.on_update(on_gizmo)  # type: ignore[attr-defined]
+    snap = svc.snapshot()
+    print(
+        "READY " + json.dumps({"port": port, "tip": snap.model_tip_m.tolist(), "axis": snap.entry_axis.tolist()}),
+        flush=True,
+    )
+    marks: dict[str, tuple[float, int]] = {}
+    for line in sys.stdin:
+        cmd = line.split()
+        if not cmd:
+            continue
+        if cmd[0] == "mark":
+            marks[cmd[1]] = (time.perf_counter(), int(ws.viewer.frames_sent))  # type: ignore[attr-defined]
+        elif cmd[0] == "stop":
+            break
+    log = list(svc.period_log)
+    t_start = svc._t_start
+    held = svc.snapshot().held_steps
+    ws.close()
+    out = {
+        "t_start": t_start,
+        "periods": log,
+        "marks": marks,
+        "targets": targets,
+        "received": received,
+        "held_steps": held,
+        "switch_interval": sys.getswitchinterval(),
+    }
+    Path(args.out).write_text(json.dumps(out))
+    print("DONE", flush=True)
+
+
+def _set_fifo(tid: int | None) -> None:
+    """Experiment: SCHED_FIFO (priority 50) for one thread (Linux, needs CAP_SYS_NICE)."""
+    os.sched_setscheduler(tid or 0, os.SCHED_FIFO, os.sched_param(50))
+
+
+def _shadow(args: argparse.Namespace) -> None:
+    """Experiment: a ControlService alone in its own process (no scene, no server), tracking a
+    circle posted at ``--drag-hz`` by a thread, as the loop would run in a process of its own."""
+    from workstation.service.control_service import ControlService
+
+    svc = ControlService(rate_hz=args.rate, record_periods=True)
+    svc.start()
+    if args.rt:
+        _set_fifo(svc._thread.native_id)  # type: ignore[union-attr]
+    svc.take_control("shadow")
+    svc.enable("shadow")
+    snap = svc.snapshot()
+    c, axis = np.asarray(snap.model_tip_m), np.asarray(snap.entry_axis)
+    u = np.cross(axis, [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    stop = threading.Event()
+
+    def drag() -> None:
+        t0 = time.perf_counter()
+        while not stop.wait(1.0 / args.drag_hz):
+            a = 2 * np.pi * (time.perf_counter() - t0) / args.circle_s
+            svc.set_target("shadow", c + args.radius_m * ((np.cos(a) - 1) * u + np.sin(a) * v))
+
+    threading.Thread(target=drag, daemon=True).start()
+    print("READY {}", flush=True)
+    marks: dict[str, tuple[float, int]] = {}
+    for line in sys.stdin:
+        cmd = line.split()
+        if cmd and cmd[0] == "mark":
+            marks[cmd[1]] = (time.perf_counter(), 0)
+        elif cmd and cmd[0] == "stop":
+            break
+    stop.set()
+    svc.stop()
+    Path(args.out).write_text(json.dumps({"t_start": svc._t_start, "periods": svc.period_log, "marks": marks}))
+    print("DONE", flush=True)
+
+
+# ------------------------------------------------------------------ the browsers (parent) --------
+class _Child:
+    def __init__(self, args: argparse.Namespace, out: Path, role: str = "--child") -> None:
+        cmd = [sys.executable, __file__, role, "--rate", str(args.rate), "--scene-hz", str(args.scene_hz)]
+        cmd += ["--out", str(out), "--switch-interval", str(args.switch_interval)]
+        cmd += ["--drag-hz", str(args.drag_hz), "--radius-m", str(args.radius_m), "--circle-s", str(args.circle_s)]
+        if args.no_scene_thread:
+            cmd.append("--no-scene-thread")
+        if args.rt:
+            cmd.append("--rt")
+        self.peer: _Child | None = None
+        root = Path(__file__).resolve().parents[1]
+        env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+        assert self.proc.stdout is not None
+        while True:
+            line = self.proc.stdout.readline()
+            if not line:
+                raise RuntimeError("the workstation process exited before it was ready")
+            if line.startswith("READY "):
+                self.info: dict[str, Any] = json.loads(line[6:])
+                break
+            print(line, end="")
+
+    def send(self, line: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def mark(self, name: str) -> None:
+        self.send(f"mark {name}")
+        if self.peer is not None:
+            self.peer.mark(name)
+
+    def finish(self) -> None:
+        self.send("stop")
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            if line.startswith("DONE"):
+                break
+        self.proc.wait(20)
+
+
+def _open_client(pw: Any, url: str, profile: str) -> tuple[Any, Any]:
+    ctx = pw.chromium.launch_persistent_context(
+        profile, executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True, viewport={"width": 1100, "height": 700}
+    )
+    page = ctx.new_page()
+    page.add_init_script(_PAGE_HOOK)
+    page.goto(url)
+    page.wait_for_selector("canvas", timeout=30_000)
+    page.get_by_role("button", name="Take control").wait_for(timeout=30_000)
+    if not page.evaluate("() => window.__viserWorker !== undefined"):
+        raise RuntimeError("viser's websocket worker was not found in the page")
+    return ctx, page
+
+
+def _ws_worker(page: Any) -> Any:
+    """The page's viser websocket worker (Playwright runs scripts in it)."""
+    for w in page.workers:  # a blob: URL; viser's websocket worker handles "send" in self.onmessage
+        if w.evaluate("() => typeof self.onmessage === 'function' && typeof self.WebSocket === 'function'"):
+            return w
+    raise RuntimeError(f"no websocket worker among {[w.url for w in page.workers]}")
+
+
+def _run(args: argparse.Namespace) -> dict[str, Any]:
+    from playwright.sync_api import sync_playwright
+
+    with tempfile.TemporaryDirectory(prefix="sdm-jitter-") as tmp:
+        out = Path(tmp) / "child.json"
+        child = _Child(args, out)
+        shadow = _Child(args, Path(tmp) / "shadow.json", "--shadow") if args.shadow_loop else None
+        child.peer = shadow
+        url = f"http://127.0.0.1:{child.info['port']}"
+        pages: list[Any] = []
+        ctxs: list[Any] = []
+        wall: dict[str, float] = {}
+        try:
+            with sync_playwright() as pw:
+                time.sleep(args.baseline)
+                child.mark("idle_end")
+                child.mark("connect_start")
+                for i in range(args.clients):
+                    ctx, page = _open_client(pw, url, str(Path(tmp) / f"profile-{i}"))
+                    ctxs.append(ctx)
+                    pages.append(page)
+                if pages:
+                    a = pages[0]
+                    a.get_by_role("button", name="Take control", exact=True).click()
+                    if not args.no_scene_thread:  # (the scene thread refreshes the status and readout)
+                        a.get_by_text(re.compile(r"you \(client \d+\)")).first.wait_for(timeout=10_000)
+                    else:
+                        time.sleep(2.0)
+                    a.get_by_role("checkbox").first.check()
+                    if not args.no_scene_thread:
+                        a.get_by_role("cell", name="idle", exact=True).wait_for(timeout=10_000)
+                time.sleep(args.settle)
+                child.mark("connect_end")
+                tip = np.asarray(child.info["tip"])
+                axis = np.asarray(child.info["axis"])
+                u = np.cross(axis, [0.0, 1.0, 0.0])
+                u /= np.linalg.norm(u)
+                v = np.cross(axis, u)
+                for p in pages:
+                    p.evaluate("() => { window.__batches = []; }")
+                child.mark("measure_start")
+                wall["measure_start"] = time.time() * 1e3
+                dragger: Any = None
+                if pages:
+                    dragger = pages[0] if args.drag_from == "page" else _ws_worker(pages[0])
+                    dragger.evaluate(
+                        _START_DRAG, [tip.tolist(), u.tolist(), v.tolist(), args.radius_m, args.circle_s, args.drag_hz]
+                    )
+                t_end = time.monotonic() + args.seconds
+                while time.monotonic() < t_end:
+                    (pages[0].wait_for_timeout if pages else time.sleep)(min(1.0, t_end - time.monotonic()) * 1e3)
+                child.mark("measure_end")
+                wall["measure_end"] = time.time() * 1e3
+                sends = dragger.evaluate(_STOP_DRAG) if dragger is not None else []
+                batches = [p.evaluate("() => window.__batches") for p in pages]
+                types = [p.evaluate("() => window.__types") for p in pages]
+                for ctx in ctxs:
+                    ctx.close()
+        finally:
+            child.finish()
+            if shadow is not None:
+                shadow.finish()
+        data = json.loads(out.read_text())
+        if shadow is not None:
+            data["shadow"] = json.loads((Path(tmp) / "shadow.json").read_text())
+    data.update(sends=sends, batches=batches, types=types, wall=wall)
+    return data
+
+
+# ------------------------------------------------------------------ figures ----------------------
+def _period_stats(periods: np.ndarray, T: float) -> dict[str, float]:
+    if len(periods) == 0:
+        return {"n": 0, "median": float("nan"), "p99": float("nan"), "max": float("nan"), "missed": float("nan")}
+    err = np.abs(periods - T)
+    return {
+        "n": len(periods),
+        "median": float(np.median(err)) * 1e3,
+        "p99": float(np.percentile(err, 99)) * 1e3,
+        "max": float(err.max()) * 1e3,
+        "max_period": float(periods.max()) * 1e3,
+        "missed": float(np.mean(periods > 1.5 * T)) * 100,
+        "n_missed": int(np.sum(periods > 1.5 * T)),
+    }
+
+
+def _first_match(t_from: float, p: np.ndarray, ev: np.ndarray, tol: float = 1e-7) -> float | None:
+    """Time of the first event in ``ev`` (rows: t, x, y, z) at position ``p`` within [t_from − 0.05 s, t_from + 2 s]."""
+    if len(ev) == 0:
+        return None
+    near = (ev[:, 0] >= t_from - 0.05) & (ev[:, 0] <= t_from + 2.0)
+    hit = np.flatnonzero(near & (np.linalg.norm(ev[:, 1:4] - p, axis=1) < tol))
+    return None if len(hit) == 0 else float(ev[hit[0], 0])
+
+
+def analyse(d: dict[str, Any], rate_hz: float) -> dict[str, Any]:
+    T = 1.0 / rate_hz
+    periods = np.asarray(d["periods"])
+    ends = d["t_start"] + np.cumsum(periods)  # perf_counter time at which each period ended
+    m = d["marks"]
+    phases = {
+        "before clients (scene thread only)": (d["t_start"] + 1.0, m["idle_end"][0]),
+        "clients connecting + taking control": (m["connect_start"][0], m["connect_end"][0]),
+        "drag window (all clients connected)": (m["measure_start"][0], m["measure_end"][0]),
+    }
+    loop = {}
+    for name, (a, b) in phases.items():
+        sel = (ends > a) & (ends <= b)
+        loop[name] = _period_stats(periods[sel], T) | {"seconds": b - a}
+    # the worst stalls of the drag window, with when they happened
+    a, b = phases["drag window (all clients connected)"]
+    sel = np.flatnonzero((ends > a) & (ends <= b))
+    worst = sel[np.argsort(periods[sel])[-5:][::-1]] if len(sel) else sel
+    stalls = [(float(ends[i] - a), float(periods[i]) * 1e3) for i in worst]
+    # scene updates per client
+    w0, w1 = d["wall"]["measure_start"], d["wall"]["measure_end"]
+    clients = []
+    for bl in d["batches"]:
+        b = np.asarray(bl, dtype=float).reshape(-1, 3)
+        b = b[(b[:, 0] >= w0) & (b[:, 0] < w1)]
+        scene = b[b[:, 2] > 0]
+        secs = (w1 - w0) / 1e3
+        bins = np.histogram(scene[:, 0], bins=np.arange(w0, w1 + 1, 1000.0))[0] if len(scene) else np.zeros(1)
+        gaps = np.diff(scene[:, 0]) if len(scene) > 1 else np.zeros(1)
+        clients.append(
+            {
+                "batches_s": len(b) / secs,
+                "scene_s": len(scene) / secs,
+                "scene_s_min_1s": float(bins[:-1].min()) if len(bins) > 1 else float(bins.min()),
+                "gap_p99_ms": float(np.percentile(gaps, 99)),
+                "gap_max_ms": float(gaps.max()),
+            }
+        )
+    (t_ms, f_ms), (t_me, f_me) = m["measure_start"], m["measure_end"]
+    server_fps = (f_me - f_ms) / (t_me - t_ms)
+    # drag latency
+    sends = np.asarray(d["sends"], dtype=float).reshape(-1, 4)
+    tg = np.asarray(d["targets"], dtype=float).reshape(-1, 5)
+    rc = np.asarray(d["received"], dtype=float).reshape(-1, 4)
+    moved_ev = tg[tg[:, 4] > 0]
+    lat, recv, loop_lat = [], [], []
+    superseded = 0
+    for row in sends:
+        t_send = row[0] / 1e3
+        p = row[1:4]
+        t_m = _first_match(t_send, p, moved_ev)
+        t_r = _first_match(t_send, p, rc)
+        if t_m is None:
+            superseded += 1
+            continue
+        lat.append(t_m - t_send)
+        if t_r is not None:
+            recv.append(t_r - t_send)
+            loop_lat.append(t_m - t_r)
+    drag_s = (w1 - w0) / 1e3
+    if "shadow" in d:
+        sh = d["shadow"]
+        sp = np.asarray(sh["periods"])
+        se = sh["t_start"] + np.cumsum(sp)
+        sm = sh["marks"]
+        for name, (k0, k1) in {
+            "own-process loop: clients connecting": ("connect_start", "connect_end"),
+            "own-process loop: drag window": ("measure_start", "measure_end"),
+        }.items():
+            a, b = sm[k0][0], sm[k1][0]
+            loop[name] = _period_stats(sp[(se > a) & (se <= b)], T) | {"seconds": b - a}
+    return {
+        "loop": loop,
+        "stalls": stalls,
+        "clients": clients,
+        "server_fps": server_fps,
+        "drag": {
+            "sends": len(sends),
+            "send_rate": len(sends) / drag_s if drag_s > 0 else 0.0,
+            "matched": len(lat),
+            "superseded": superseded,
+            "total": np.asarray(lat) * 1e3,
+            "to_server": np.asarray(recv) * 1e3,
+            "server_to_loop": np.asarray(loop_lat) * 1e3,
+        },
+        "held_steps": d["held_steps"],
+        "switch_interval": d["switch_interval"],
+        "types": d["types"],
+    }
+
+
+def _q(a: np.ndarray, p: float) -> str:
+    return f"{np.percentile(a, p):8.2f}" if len(a) else "     n/a"
+
+
+def report(r: dict[str, Any], args: argparse.Namespace) -> None:
+    extra = (", scene thread OFF" if args.no_scene_thread else "") + (", loop SCHED_FIFO" if args.rt else "")
+    print(
+        f"\nloop jitter: {args.rate:g} Hz loop (T = {1e3 / args.rate:.3f} ms), scene {args.scene_hz:g} Hz, "
+        f"{args.clients} Chromium client(s), drag {args.drag_hz:g} Hz for {args.seconds:g} s "
+        f"(Python {platform.python_version()}, {os.cpu_count()} CPUs, switch interval "
+        f"{r['switch_interval'] * 1e3:g} ms{extra})"
+    )
+    print(
+        f"\n{'phase':<38} {'s':>5} {'periods':>8} {'|err| med ms':>12} {'p99 ms':>8} {'max ms':>8} "
+        f"{'max T ms':>9} {'missed %':>9} {'(n)':>6}"
+    )
+    for name, s in r["loop"].items():
+        if s["n"] == 0:
+            print(f"{name:<38} {s['seconds']:>5.1f} {0:>8}")
+            continue
+        print(
+            f"{name:<38} {s['seconds']:>5.1f} {s['n']:>8} {s['median']:>12.3f} {s['p99']:>8.3f} {s['max']:>8.2f} "
+            f"{s['max_period']:>9.2f} {s['missed']:>9.3f} {s['n_missed']:>6}"
+        )
+    print(
+        "worst periods in the drag window (t into window s, period ms): "
+        + ", ".join(f"{t:.1f}: {p:.1f}" for t, p in r["stalls"])
+    )
+    print(
+        f"\n{'scene updates (drag window)':<38} {'batches/s':>10} {'scene/s':>8} {'min 1-s':>8} "
+        f"{'gap p99 ms':>11} {'gap max ms':>11}"
+    )
+    for i, c in enumerate(r["clients"]):
+        role = "holder" if i == 0 else "viewer"
+        print(
+            f"{'client ' + str(i) + ' (' + role + ')':<38} {c['batches_s']:>10.1f} {c['scene_s']:>8.1f} "
+            f"{c['scene_s_min_1s']:>8.0f} {c['gap_p99_ms']:>11.1f} {c['gap_max_ms']:>11.1f}"
+        )
+    print(f"{'server scene flushes':<38} {r['server_fps']:>10.1f}")
+    d = r["drag"]
+    print(
+        f"\ndrag latency: {d['sends']} gizmo updates sent ({d['send_rate']:.1f}/s), {d['matched']} matched to a "
+        f"moving reference, {d['superseded']} superseded/unmatched; held steps {r['held_steps']}"
+    )
+    print(f"{'latency ms':<38} {'median':>8} {'p95':>8} {'max':>8}")
+    for name, key in [
+        ("page send → reference moving", "total"),
+        ("  page send → server callback", "to_server"),
+        ("  server callback → reference moving", "server_to_loop"),
+    ]:
+        a = d[key]
+        mx = f"{a.max():8.2f}" if len(a) else "     n/a"
+        print(f"{name:<38} {_q(a, 50)} {_q(a, 95)} {mx}")
+    if args.verbose:
+        print("message types seen by the clients:", r["types"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="length of the drag window [s]")
+    ap.add_argument("--rate", type=float, default=500.0, help="control loop rate [Hz]")
+    ap.add_argument("--scene-hz", type=float, default=30.0, help="scene update rate [Hz]")
+    ap.add_argument("--clients", type=int, default=2, help="Chromium clients (the first one drags)")
+    ap.add_argument("--drag-hz", type=float, default=30.0, help="gizmo updates per second")
+    ap.add_argument(
+        "--drag-from",
+        choices=["worker", "page"],
+        default="worker",
+        help="post the drag from the websocket worker (default) or the page's main thread (starved by rendering)",
+    )
+    ap.add_argument("--baseline", type=float, default=5.0, help="seconds measured before the browsers start")
+    ap.add_argument("--radius-m", type=float, default=0.002, help="radius of the dragged circle [m]")
+    ap.add_argument("--circle-s", type=float, default=4.0, help="time per circle [s]")
+    ap.add_argument("--settle", type=float, default=2.0, help="wait after connecting before measuring [s]")
+    ap.add_argument("--switch-interval", type=float, default=0.0, help="sys.setswitchinterval in the workstation")
+    ap.add_argument("--rt", action="store_true", help="experiment: SCHED_FIFO for the loop thread")
+    ap.add_argument(
+        "--shadow-loop", action="store_true", help="experiment: also run a ControlService alone in its own process"
+    )
+    ap.add_argument("--no-scene-thread", action="store_true", help="experiment: stop the scene update thread")
+    ap.add_argument("--json", type=str, default="", help="also write the raw measurements here")
+    ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--shadow", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--out", type=str, default="", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        _child(args)
+        return
+    if args.shadow:
+        _shadow(args)
+        return
+    data = _run(args)
+    if args.json:
+        Path(args.json).write_text(json.dumps(data))
+    report(analyse(data, args.rate), args)
+
+
+if __name__ == "__main__":
+    threading.current_thread().name = "loop-jitter"
+    main()
