@@ -210,6 +210,30 @@ def test_run_path_approaches_then_follows(svc: ControlService) -> None:
     np.testing.assert_allclose(snap.reference_m, end, atol=1e-12)
 
 
+def test_paths_have_ids_and_outcomes(svc: ControlService) -> None:
+    start = _offset_target(svc, 0.001)
+    end = _offset_target(svc, -0.001)
+    svc.take_control(A)
+    svc.enable(A)
+    first = svc.run_path(A, [start, end], speed_m_s=0.01)
+    snap = svc.tick()
+    assert snap.path_id == first and svc.path_outcome(first) is None
+    second = svc.run_path(A, [start, end], speed_m_s=0.01)  # replaces the first
+    assert second == first + 1
+    outcome = svc.path_outcome(first)
+    assert outcome is not None and outcome[0] == "stopped"
+    for _ in range(100):
+        snap = svc.tick()
+        if snap.mode != Mode.PATH.value:
+            break
+    assert snap.path_id == 0 and svc.path_outcome(second) == ("done", 1.0)
+    third = svc.run_path(A, [start, end], speed_m_s=0.01)
+    svc.tick()
+    svc.stop_path(A)
+    outcome = svc.path_outcome(third)
+    assert outcome is not None and outcome[0] == "stopped" and 0.0 <= outcome[1] < 1.0
+
+
 def test_settings_change_is_swapped_in_by_the_loop(svc: ControlService) -> None:
     svc.take_control(A)
     with pytest.raises(ServiceError, match="eps_m"):

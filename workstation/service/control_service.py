@@ -106,6 +106,7 @@ class Snapshot:
         path_progress: fraction of the running path done (0..1; 0 when none).
         tip_speed_m_s: the tip speed limit in force [m/s].
         held_steps: failed (held) steps since start.
+        path_id: id of the running path (``run_path``'s return value), 0 when none runs.
     """
 
     seq: int
@@ -137,6 +138,7 @@ class Snapshot:
     path_progress: float
     tip_speed_m_s: float
     held_steps: int
+    path_id: int = 0
 
 
 @lru_cache(maxsize=16)
@@ -157,6 +159,7 @@ def docked_q(
 class _Path:
     line: Polyline
     speed_m_s: float
+    id: int = 0
     s_m: float = 0.0
     reached_start: bool = False
 
@@ -211,6 +214,8 @@ class ControlService:
         self._path: _Path | None = None
         self._pending_entry: tuple[int, FloatArray] | None = None
         self._pending_controller: Controller | None = None
+        self._path_seq = 0
+        self._path_ended: dict[int, tuple[str, float]] = {}
         # Loop-owned state.
         st = self.driver.read()
         model_tip = self.robot.evaluate(np.array(st.q)).p_tip
@@ -264,8 +269,25 @@ class ControlService:
     def _release_locked(self) -> None:
         self._holder = None
         self._enabled = False
-        self._path = None
+        self._drop_path_locked()
         self._goal = None
+
+    def _drop_path_locked(self, outcome: str = "stopped") -> None:
+        """Forget the running path (under the lock), remembering how it ended and how far it got."""
+        path = self._path
+        if path is None:
+            return
+        fraction = 1.0 if outcome == "done" else (path.s_m / path.line.length_m if path.line.length_m > 0 else 0.0)
+        self._path_ended[path.id] = (outcome, fraction)
+        while len(self._path_ended) > 256:  # bounded: the oldest outcomes go first
+            del self._path_ended[next(iter(self._path_ended))]
+        self._path = None
+
+    def path_outcome(self, path_id: int) -> tuple[str, float] | None:
+        """How an ended path ended: ``("done" | "stopped", fraction done)``; None if it has not ended
+        (or is unknown, or too old to be remembered)."""
+        with self._lock:
+            return self._path_ended.get(path_id)
 
     def _require(self, client_id: str) -> None:
         if self._holder != client_id:
@@ -286,7 +308,7 @@ class ControlService:
         with self._lock:
             self._require(client_id)
             self._enabled = False
-            self._path = None
+            self._drop_path_locked()
             self._goal = None
 
     def estop(self, client_id: str | None = None) -> None:
@@ -294,7 +316,7 @@ class ControlService:
         with self._lock:
             self._estop = True
             self._enabled = False
-            self._path = None
+            self._drop_path_locked()
             self._goal = None
             self.estop_by = client_id
 
@@ -312,7 +334,7 @@ class ControlService:
         with self._lock:
             self._require(client_id)
             self._goal = p.copy()
-            self._path = None
+            self._drop_path_locked()
 
     def run_path(
         self,
@@ -320,10 +342,11 @@ class ControlService:
         points_m: FloatArray | Sequence[Sequence[float]],
         speed_m_s: float | None = None,
         closed: bool = False,
-    ) -> None:
+    ) -> int:
         """Run a polyline path once: approach its first point, then follow it at ``speed_m_s``.
 
-        The speed is capped by the tip speed limit (default: the limit itself).
+        The speed is capped by the tip speed limit (default: the limit itself). Returns the
+        path's id (1, 2, ...; ``Snapshot.path_id`` while it runs, then ``path_outcome``).
         """
         vmax = self._settings.tip_speed_max_m_s
         v = vmax if speed_m_s is None else float(speed_m_s)
@@ -335,14 +358,17 @@ class ControlService:
             raise ServiceError(str(exc)) from None
         with self._lock:
             self._require(client_id)
-            self._path = _Path(line, min(v, vmax))
+            self._drop_path_locked()
+            self._path_seq += 1
+            self._path = _Path(line, min(v, vmax), self._path_seq)
             self._goal = None
+            return self._path_seq
 
     def stop_path(self, client_id: str) -> None:
         """Stop a running path; the reference stays where it is."""
         with self._lock:
             self._require(client_id)
-            self._path = None
+            self._drop_path_locked()
             self._goal = None
 
     # ---------------------------------------------------------------- configuration -----------
@@ -363,7 +389,7 @@ class ControlService:
             if self._enabled:
                 raise ServiceError("disable motion before re-docking")
             self._pending_entry = (hole_index, q)
-            self._path = None
+            self._drop_path_locked()
             self._goal = None
 
     def update_settings(self, client_id: str, **changes: float | int) -> ControllerSettings:
@@ -444,7 +470,7 @@ class ControlService:
                 if path_done:
                     with self._lock:
                         if self._path is path:
-                            self._path = None
+                            self._drop_path_locked("done")
                             self._goal = self._ref.copy()
             else:
                 self._held += 1
@@ -542,6 +568,7 @@ class ControlService:
             path_progress=progress,
             tip_speed_m_s=self._settings.tip_speed_max_m_s,
             held_steps=self._held,
+            path_id=0 if path is None else path.id,
         )
 
     def start(self) -> None:
