@@ -17,6 +17,14 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--host", default="127.0.0.1", help="address of the scene server (default 127.0.0.1)")
     srv.add_argument("--port", type=int, default=8080, help="port of the scene server (default 8080)")
     srv.add_argument("--rate", type=float, default=125.0, help="control loop rate [Hz] (125 CB3, 500 e-Series)")
+    srv.add_argument("--api-host", default="127.0.0.1", help="address of the REST API (default 127.0.0.1)")
+    srv.add_argument("--api-port", type=int, default=8000, help="port of the REST API (default 8000; 0 = off)")
+    srv.add_argument(
+        "--lease-timeout",
+        type=float,
+        default=5.0,
+        help="a REST client holding control loses it after this long without a request [s] (default 5)",
+    )
     sim = sub.add_parser("simulate", help="run a scenario headless against the simulated plant snake")
     sim.add_argument(
         "scenario",
@@ -51,7 +59,8 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "serve":
         from workstation.service.serve import main_serve
 
-        return main_serve(args.host, args.port, args.rate)
+        api_port = args.api_port if args.api_port > 0 else None
+        return main_serve(args.host, args.port, args.rate, args.api_host, api_port, args.lease_timeout)
     if args.command == "simulate":
         from workstation.headless.simulate import main_simulate
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import signal
 import socket
 import subprocess
@@ -20,6 +22,9 @@ def test_serve_defaults_and_options() -> None:
     assert (a.host, a.port, a.rate) == ("127.0.0.1", 8080, 125.0)
     a = build_parser().parse_args(["serve", "--host", "0.0.0.0", "--port", "9001", "--rate", "500"])
     assert (a.host, a.port, a.rate) == ("0.0.0.0", 9001, 500.0)
+    assert (a.api_host, a.api_port, a.lease_timeout) == ("127.0.0.1", 8000, 5.0)
+    a = build_parser().parse_args(["serve", "--api-host", "0.0.0.0", "--api-port", "9002", "--lease-timeout", "2"])
+    assert (a.api_host, a.api_port, a.lease_timeout) == ("0.0.0.0", 9002, 2.0)
 
 
 def _free_port() -> int:
@@ -28,11 +33,16 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def test_serve_prints_the_url_and_exits_cleanly_on_sigint() -> None:
+def test_serve_prints_the_url_and_exits_cleanly_on_sigint(tmp_path: Path) -> None:
     port = _free_port()
+    api_port = _free_port()
+    token_file = tmp_path / "cfg" / "token"
+    env = {k: v for k, v in os.environ.items() if k != "WORKSTATION_TOKEN"}
+    env["WORKSTATION_TOKEN_FILE"] = str(token_file)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "workstation.cli", "serve", "--port", str(port)],
+        [sys.executable, "-m", "workstation.cli", "serve", "--port", str(port), "--api-port", str(api_port)],
         cwd=ROOT,
+        env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -44,11 +54,22 @@ def test_serve_prints_the_url_and_exits_cleanly_on_sigint() -> None:
         while time.monotonic() - t0 < 30:
             line = proc.stdout.readline()
             lines.append(line)
-            if "open http://" in line:
+            if "REST API:" in line:
                 break
-        assert f"open http://127.0.0.1:{port}" in "".join(lines)
+        text = "".join(lines)
+        assert f"open http://127.0.0.1:{port}" in text and f"http://127.0.0.1:{api_port}/api/v1" in text
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5) as resp:
             assert resp.status == 200 and b"<html" in resp.read().lower()  # viser's page is served
+        # the token was generated, stored user-only and printed once
+        token = token_file.read_text().strip()
+        assert (token_file.stat().st_mode & 0o777) == 0o600 and f"shown once): {token}" in text
+        with urllib.request.urlopen(f"http://127.0.0.1:{api_port}/api/v1/health", timeout=5) as resp:
+            assert json.loads(resp.read())["scene_port"] == port
+        req = urllib.request.Request(
+            f"http://127.0.0.1:{api_port}/api/v1/state", headers={"Authorization": f"Bearer {token}"}
+        )
+        with urllib.request.urlopen(req, timeout=5) as resp:
+            assert json.loads(resp.read())["holder"] is None
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=15)
     finally:

@@ -1,7 +1,9 @@
-"""``workstation serve``: the control service and the viser scene, until Ctrl-C.
+"""``workstation serve``: the control service, the viser scene and the REST API, until Ctrl-C.
 
-Starts the loop thread (rate ``--rate``), the viser server on ``--host:--port`` and the scene
-update thread; prints the URL. SIGINT/SIGTERM stop the threads, close the server and exit 0.
+Starts the loop thread (rate ``--rate``), the viser server on ``--host:--port``, the scene
+update thread and the API (uvicorn on a thread, ``--api-host:--api-port``, bearer token from
+``workstation.api.auth``); prints the URLs. SIGINT/SIGTERM stop the threads, close the servers
+and exit 0.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import time
 from dataclasses import dataclass
 from types import FrameType
 
+from workstation.api.server import ApiServer
 from workstation.service.control_service import ControlService
 
 
@@ -23,22 +26,33 @@ class Workstation:
     service: ControlService
     server: object
     viewer: object
+    api: ApiServer | None = None
 
     @property
     def port(self) -> int:
         return int(self.server.get_port())  # type: ignore[attr-defined]
 
     def close(self) -> None:
-        """Stop the scene thread, the control loop and the server (idempotent)."""
+        """Stop the API, the scene thread, the control loop and the server (idempotent)."""
+        if self.api is not None:
+            self.api.stop()
         self.viewer.stop()  # type: ignore[attr-defined]
         self.service.stop()
         self.server.stop()  # type: ignore[attr-defined]
 
 
 def start_workstation(
-    host: str = "127.0.0.1", port: int = 8080, rate_hz: float = 125.0, scene_hz: float = 30.0
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    rate_hz: float = 125.0,
+    scene_hz: float = 30.0,
+    api_host: str = "127.0.0.1",
+    api_port: int | None = None,
+    token: str | None = None,
+    lease_timeout_s: float = 5.0,
 ) -> Workstation:
-    """Dock, start the loop, open the viser server and the scene (returns when all run)."""
+    """Dock, start the loop, open the viser server and the scene, and the API if ``api_port`` is
+    given (with ``token``, required then); returns when all run."""
     import viser
 
     from workstation.scene.viewer import SceneViewer
@@ -48,22 +62,64 @@ def start_workstation(
     server = viser.ViserServer(host=host, port=port, label="SDM workstation", verbose=False)
     viewer = SceneViewer(server, service, scene_hz=scene_hz)
     viewer.start()
-    return Workstation(service, server, viewer)
+    ws = Workstation(service, server, viewer)
+    if api_port is not None:
+        from workstation.api.app import create_app
+
+        if token is None:
+            ws.close()
+            raise ValueError("the API needs a token")
+        api = ApiServer(
+            create_app(service, token, lease_timeout_s=lease_timeout_s, scene_port=ws.port), api_host, api_port
+        )
+        try:
+            api.start()
+        except OSError:
+            ws.close()
+            raise
+        ws.api = api
+    return ws
 
 
-def main_serve(host: str, port: int, rate_hz: float) -> int:
-    """CLI entry: run until SIGINT/SIGTERM; exit 0 after a clean shutdown."""
+def main_serve(
+    host: str,
+    port: int,
+    rate_hz: float,
+    api_host: str = "127.0.0.1",
+    api_port: int | None = 8000,
+    lease_timeout_s: float = 5.0,
+) -> int:
+    """CLI entry: run until SIGINT/SIGTERM; exit 0 after a clean shutdown (``api_port`` None: no API)."""
+    from workstation.api.auth import TokenError, load_or_create_token
+
     t0 = time.perf_counter()
+    token = None
+    if api_port is not None:
+        try:
+            src = load_or_create_token()
+        except (TokenError, OSError) as exc:
+            print(f"error: API token: {exc}", file=sys.stderr)
+            return 2
+        token = src.token
+        if src.created:
+            print(f"API token (stored in {src.path}, shown once): {src.token}", flush=True)
+        else:
+            print(f"API token: from {'$WORKSTATION_TOKEN' if src.origin == 'env' else src.path}", flush=True)
     try:
-        ws = start_workstation(host, port, rate_hz)
+        ws = start_workstation(
+            host, port, rate_hz, api_host=api_host, api_port=api_port, token=token, lease_timeout_s=lease_timeout_s
+        )
     except OSError as exc:
-        print(f"error: cannot serve on {host}:{port}: {exc}", file=sys.stderr)
+        where = f"{host}:{port}" if api_port is None else f"{host}:{port} / {api_host}:{api_port}"
+        print(f"error: cannot serve on {where}: {exc}", file=sys.stderr)
         return 2
     print(
         f"SDM workstation ready in {time.perf_counter() - t0:.1f} s: open http://{host}:{ws.port} "
         f"(control loop {rate_hz:g} Hz; Ctrl-C to quit)",
         flush=True,
     )
+    if ws.api is not None:
+        print(f"REST API: {ws.api.url}/api/v1 (docs {ws.api.url}/docs, landing page {ws.api.url}/)", flush=True)
     done = threading.Event()
 
     def _stop(signum: int, frame: FrameType | None) -> None:
