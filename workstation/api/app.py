@@ -30,7 +30,7 @@ import math
 import secrets
 import threading
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Annotated, Any
@@ -119,6 +119,7 @@ class _Api:
         self.lease_timeout_s = float(lease_timeout_s)
         self.lock = threading.Lock()
         self.last_request: dict[str, float] = {}
+        self.in_flight: dict[str, int] = {}
         self.paths: dict[int, _PathMeta] = {}
         self._workspaces: dict[tuple[int, float], ToolWorkspace] = {}
         self.started = time.monotonic()
@@ -128,9 +129,20 @@ class _Api:
     def token_ok(self, given: str | None) -> bool:
         return given is not None and secrets.compare_digest(given.encode(), self.token.encode())
 
-    def touch(self, client_id: str) -> None:
+    def begin(self, client_id: str) -> None:
+        """A request of ``client_id`` starts: it counts as activity until it ends."""
         with self.lock:
             self.last_request[client_id] = time.monotonic()
+            self.in_flight[client_id] = self.in_flight.get(client_id, 0) + 1
+
+    def end(self, client_id: str) -> None:
+        with self.lock:
+            self.last_request[client_id] = time.monotonic()
+            n = self.in_flight.get(client_id, 1) - 1
+            if n > 0:
+                self.in_flight[client_id] = n
+            else:
+                self.in_flight.pop(client_id, None)
 
     def expire_lease(self) -> bool:
         """Release the lease of a silent REST holder; True if it did."""
@@ -139,7 +151,8 @@ class _Api:
             return False
         with self.lock:
             seen = self.last_request.get(holder, self.started)
-        if time.monotonic() - seen <= self.lease_timeout_s:
+            busy = self.in_flight.get(holder, 0) > 0
+        if busy or time.monotonic() - seen <= self.lease_timeout_s:
             return False
         self.service.client_disconnected(holder)
         self.lease_expiries += 1
@@ -217,15 +230,19 @@ def _client_id(
             description="optional name of this REST client (its lease id is rest:<name>)",
         ),
     ] = None,
-) -> str:
-    """The caller's lease id after checking its token (401 otherwise); counts as its activity."""
+) -> Iterator[str]:
+    """The caller's lease id after checking its token (401 otherwise); the request (from its
+    start to its end, e.g. a docking that takes seconds) counts as the client's activity."""
     api: _Api = request.app.state.api
     if credentials is None or not api.token_ok(credentials.credentials):
         raise ApiError(401, "unauthorized", "missing or wrong bearer token (Authorization: Bearer <token>)")
     cid = "rest" if x_client_id is None else f"rest:{x_client_id}"
     api.expire_lease()
-    api.touch(cid)
-    return cid
+    api.begin(cid)
+    try:
+        yield cid
+    finally:
+        api.end(cid)
 
 
 Client = Annotated[str, Depends(_client_id)]
@@ -283,7 +300,11 @@ def create_app(
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = exc.errors()
+        errors = [dict(e) for e in exc.errors()]
+        for e in errors:
+            if e.get("type") == "json_invalid":  # loc = ("body", character offset)
+                e["msg"] = f"JSON decode error at character {e['loc'][-1]}"
+                e["loc"] = ("body",)
         parts = [f"{_loc(e.get('loc', ()))}: {e.get('msg', 'invalid')}" for e in errors[:5]]
         if len(errors) > 5:
             parts.append(f"(+{len(errors) - 5} more)")
@@ -357,7 +378,11 @@ def create_app(
         pts = np.asarray(body.points_m, dtype=float)
         bad = api.workspace().check_path(pts)
         if bad:
-            listed = "; ".join(f"body.{u}" for u in bad[:UNREACHABLE_LISTED])
+            listed = "; ".join(
+                f"body.points_m[{u.index}] = ({u.position_m[0]:.4f}, {u.position_m[1]:.4f}, {u.position_m[2]:.4f}) m: "
+                f"{u.reason}"
+                for u in bad[:UNREACHABLE_LISTED]
+            )
             more = f" (+{len(bad) - UNREACHABLE_LISTED} more)" if len(bad) > UNREACHABLE_LISTED else ""
             raise ApiError(
                 422,
@@ -464,7 +489,6 @@ def create_app(
         if service.holder != cid:
             raise ApiError(409, "not_holder", f"{cid} does not hold control", holder=service.holder)
         service.redock(cid, idx)
-        api.touch(cid)  # docking may take seconds: that was not silence
         t_end = time.monotonic() + 1.0
         while service.running and service.snapshot().hole_index != idx and time.monotonic() < t_end:
             time.sleep(service.period_s)
