@@ -326,7 +326,7 @@ def create_app(
         body = ErrorOut(error="conflict", detail=str(exc), holder=api.service.holder)
         return JSONResponse(body.model_dump(), status_code=409)
 
-    r = APIRouter(prefix=API_PREFIX, dependencies=[Depends(_client_id)], responses=_responses(401))
+    r = APIRouter(prefix=API_PREFIX, dependencies=[Depends(_client_id)], responses=_responses(401, 422))
 
     # ------------------------------------------------------------------ no auth ---------------
     @app.get(f"{API_PREFIX}/health", response_model=HealthOut, tags=["state"])
