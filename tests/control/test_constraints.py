@@ -320,6 +320,25 @@ def test_tip_speed_bounds(seed) -> None:
     assert rows.lo == pytest.approx([-1.5 * b, 0.0, -b], rel=1e-9, abs=1e-18)
 
 
+@settings(max_examples=40, deadline=None)
+@given(direction=st.tuples(*(st.floats(-1, 1) for _ in range(3))).filter(lambda t: sum(x * x for x in t) > 1e-3))
+def test_tip_speed_rows_follow_the_target_direction_and_stay_inside_the_ball(seed, direction) -> None:
+    v, dt = 0.02, 0.01
+    ts = TipSpeed(v)
+    p = seed.robot.evaluate(seed.q).p_tip
+    d = np.array(direction) / np.linalg.norm(direction)
+    ctx = make_ctx(seed, seed.q, dt=dt)._replace(target_m=p + 0.01 * d)
+    U, b = ts.frame(ctx)
+    assert np.allclose(U @ U.T, np.eye(3), atol=1e-12) and np.allclose(U[0], d, atol=1e-12)
+    v_dt = (1 - TIP_MARGIN) * v * dt
+    assert b == pytest.approx([v_dt, 0.1 * v_dt, 0.1 * v_dt], rel=1e-12)
+    # Along the target the tip may use 99 % of the limit; every corner of the box is inside the ball.
+    assert float(np.linalg.norm(b)) < v * dt
+    rows = ts.rows(ctx)
+    assert np.allclose(rows.G, U @ seed.robot.evaluate(seed.q).J_tip, atol=1e-15)
+    assert np.allclose(rows.hi, b) and np.allclose(rows.lo, -b)
+
+
 @pytest.mark.parametrize("v", [0.0, -0.01, math.nan, math.inf])
 def test_tip_speed_rejects_bad_arguments(v: float) -> None:
     with pytest.raises(ValueError):

@@ -114,7 +114,9 @@ def test_lease_rules(svc: ControlService) -> None:
 
 
 def test_reference_is_rate_limited_by_tip_speed(svc: ControlService) -> None:
-    v = svc.settings.tip_speed_max_m_s
+    # The reference moves at the reference limit: 90 % of the tip speed limit (catch-up headroom).
+    v = svc.settings.reference_speed_max_m_s
+    assert v == pytest.approx(0.9 * svc.settings.tip_speed_max_m_s)
     dt = svc.period_s
     target = _offset_target(svc, 0.005)
     svc.take_control(A)
@@ -129,7 +131,7 @@ def test_reference_is_rate_limited_by_tip_speed(svc: ControlService) -> None:
         prev = ref
     steps_arr = np.array(steps)
     assert steps_arr.max() <= v * dt + 1e-12
-    # 5 mm at 20 mm/s and 125 Hz: 31.25 full steps, then the reference sits on the target.
+    # 5 mm at 18 mm/s and 125 Hz: 34.7 full steps, then the reference sits on the target.
     n_full = int(0.005 / (v * dt))
     np.testing.assert_allclose(steps_arr[: n_full - 1], v * dt, rtol=1e-9)
     np.testing.assert_allclose(snap.reference_m, target, atol=1e-12)

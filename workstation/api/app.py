@@ -367,12 +367,13 @@ def create_app(
         """Run a path once (approach its first point, then follow it); returns its id and status."""
         if service.holder != cid:
             raise ApiError(409, "not_holder", f"{cid} does not hold control", holder=service.holder)
-        vmax = service.settings.tip_speed_max_m_s
+        vmax = service.settings.reference_speed_max_m_s
         if body.speed_m_s is not None and body.speed_m_s > vmax:
             raise ApiError(
                 422,
                 "invalid",
-                f"body.speed_m_s: {body.speed_m_s} m/s is above the tip speed limit {vmax} m/s",
+                f"body.speed_m_s: {body.speed_m_s} m/s is above {vmax:.4g} m/s, 90 % of the tip speed limit "
+                f"{service.settings.tip_speed_max_m_s} m/s",
                 "body.speed_m_s",
             )
         pts = np.asarray(body.points_m, dtype=float)

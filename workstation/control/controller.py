@@ -58,6 +58,11 @@ def _dist(a: FloatArray, b: FloatArray | None) -> float:
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
+#: References (paths, dragged targets) move at most this fraction of the tip speed limit, so the
+#: tip can always catch up after a corner or a disturbance instead of lagging at the limit.
+REFERENCE_HEADROOM = 0.9
+
+
 class ControllerError(ValueError):
     """Invalid controller settings or inputs."""
 
@@ -109,6 +114,11 @@ class ControllerSettings:
     cable_preferred_m: float = 0.0045
     posture_gain_per_s: float = 1.0
     posture_speed_max_m_s: float = 0.003
+
+    @property
+    def reference_speed_max_m_s(self) -> float:
+        """Fastest a reference may move: ``REFERENCE_HEADROOM`` × the tip speed limit [m/s]."""
+        return REFERENCE_HEADROOM * self.tip_speed_max_m_s
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ControllerError:
@@ -253,6 +263,7 @@ class Controller:
             rcm_m=self.rcm_m,
             entry_axis=self.entry_axis,
             E=E,
+            target_m=target_m,
         )
         rows = [c.rows(ctx) for c in self.row_constraints]
         G = np.concatenate([r.G for r in rows])

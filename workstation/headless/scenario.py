@@ -127,10 +127,10 @@ class Scenario(_Strict):
             settings = ControllerSettings(**overrides)
         except ControllerError as exc:
             raise ScenarioError(str(exc)) from None
-        if self.speed_m_s > settings.tip_speed_max_m_s:
+        if self.speed_m_s > settings.reference_speed_max_m_s:
             raise ScenarioError(
-                f"speed_m_s: {self.speed_m_s} m/s exceeds the tip speed limit "
-                f"{settings.tip_speed_max_m_s} m/s (controller.tip_speed_max_m_s)"
+                f"speed_m_s: {self.speed_m_s} m/s exceeds {settings.reference_speed_max_m_s:.4g} m/s, 90 % of the "
+                f"tip speed limit {settings.tip_speed_max_m_s} m/s (controller.tip_speed_max_m_s)"
             )
         return settings
 

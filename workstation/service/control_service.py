@@ -345,10 +345,11 @@ class ControlService:
     ) -> int:
         """Run a polyline path once: approach its first point, then follow it at ``speed_m_s``.
 
-        The speed is capped by the tip speed limit (default: the limit itself). Returns the
+        The speed is capped at the reference speed limit (90 % of the tip speed limit; default:
+        that cap). Returns the
         path's id (1, 2, ...; ``Snapshot.path_id`` while it runs, then ``path_outcome``).
         """
-        vmax = self._settings.tip_speed_max_m_s
+        vmax = self._settings.reference_speed_max_m_s
         v = vmax if speed_m_s is None else float(speed_m_s)
         if not (math.isfinite(v) and v > 0):
             raise ServiceError(f"path speed must be positive [m/s], got {speed_m_s}")
@@ -438,7 +439,7 @@ class ControlService:
             self._pending_entry = None
             new_ctrl = self._pending_controller
             self._pending_controller = None
-            vmax = self._settings.tip_speed_max_m_s
+            vmax = self._settings.reference_speed_max_m_s
         if entry is not None:
             idx, q_dock = entry
             hole = self.holes[idx]

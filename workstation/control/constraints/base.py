@@ -38,6 +38,7 @@ class StepContext(NamedTuple):
         entry_axis: unit axis of the entry, pointing into the body. Shape (3,).
         E: unit directions ``e_1, e_2`` perpendicular to the shaft axis, ``e_1`` the projection of
             a direction fixed per entry (``rcm.perpendicular_basis``). Shape (2, 3).
+        target_m: the period's tip target [m] (None when not known). Shape (3,).
     """
 
     q: FloatArray
@@ -49,6 +50,7 @@ class StepContext(NamedTuple):
     rcm_m: FloatArray
     entry_axis: FloatArray
     E: FloatArray
+    target_m: FloatArray | None = None
 
 
 class Rows(NamedTuple):

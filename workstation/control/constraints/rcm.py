@@ -90,8 +90,12 @@ class RcmPolygon:
         # step): enlarge it to contain the current point less a small recovery, so the step may
         # not move farther out in any direction and creeps back in without a jump. Relaxing each
         # row on its own would let the point slide along a violated edge and drift outward.
-        reach = float(np.max(np.abs(vu))) if self._paired else float(np.max(-vu))
-        a = max(self.apothem_m, reach - RECOVERY_PER_STEP * self.eps_m)
+        u = cp.u
+        if float(u @ u) <= self.apothem_m * self.apothem_m:
+            a = self.apothem_m  # |v·u| ≤ |u| ≤ the apothem: inside, nothing to relax (the usual case)
+        else:
+            reach = float(np.max(np.abs(vu))) if self._paired else float(np.max(-vu))
+            a = max(self.apothem_m, reach - RECOVERY_PER_STEP * self.eps_m)
         hi = a + vu
         lo = -a + vu if self._paired else np.full(self.n_rows, -np.inf)
         return Rows(G=G, lo=lo, hi=hi)
