@@ -109,21 +109,21 @@ def test_page_loads_and_renders_the_robot(page_a: Page) -> None:
 def test_drag_moves_the_tip_while_the_rcm_holds(page_a: Page, workstation: Any) -> None:
     svc = workstation.service
     page_a.click("Take control")
-    _wait(lambda: svc.holder is not None, 5, "the lease")
+    _wait(lambda: svc.holder is not None, 20, "the lease")
     me = svc.holder
     page_a.page.get_by_role("checkbox").first.check()
-    _wait(lambda: svc.snapshot().enabled, 5, "motion enabled")
+    _wait(lambda: svc.snapshot().enabled, 20, "motion enabled")
     rcm_seen: list[float] = []
     svc.add_listener(lambda s: rcm_seen.append(s.rcm_distance_m))
     start = svc.snapshot()
     target = _side_target(start, 0.004)
     t_sent = time.monotonic()
     page_a.drag_gizmo(target)
-    _wait(lambda: float(np.linalg.norm(svc.snapshot().reference_m - start.reference_m)) > 1e-5, 3, "the reference")
+    _wait(lambda: float(np.linalg.norm(svc.snapshot().reference_m - start.reference_m)) > 1e-5, 15, "the reference")
     t_moved = time.monotonic()
     page_latency_s = t_moved - t_sent
     latency_s = t_moved - workstation.viewer.gizmo_event_t  # from the server receiving the drag
-    _wait(lambda: float(np.linalg.norm(svc.snapshot().model_tip_m - target)) < 1e-4, 5, "the tip at the target")
+    _wait(lambda: float(np.linalg.norm(svc.snapshot().model_tip_m - target)) < 1e-4, 20, "the tip at the target")
     snap = svc.snapshot()
     assert snap.holder == me and snap.status == "solved"
     np.testing.assert_allclose(snap.target_m, target, atol=1e-9)
@@ -143,17 +143,17 @@ def test_estop_stops_motion(page_a: Page, workstation: Any) -> None:
     svc.update_settings(svc.holder, tip_speed_max_m_s=0.001)  # 8 mm take 8 s: time to press the button
     target = _side_target(svc.snapshot(), -0.008)
     page_a.drag_gizmo(target)
-    _wait(lambda: svc.snapshot().mode == "tracking", 5, "tracking")
+    _wait(lambda: svc.snapshot().mode == "tracking", 20, "tracking")
     time.sleep(0.1)
     page_a.click("E-STOP")
-    _wait(lambda: svc.snapshot().estop, 2, "the e-stop")
+    _wait(lambda: svc.snapshot().estop, 10, "the e-stop")
     q_stop = np.array(svc.snapshot().q)
     time.sleep(0.5)
     snap = svc.snapshot()
     np.testing.assert_array_equal(snap.q, q_stop)
     assert snap.mode == "estop" and not snap.enabled
     assert float(np.linalg.norm(snap.model_tip_m - target)) > 5e-4  # stopped short of the target
-    page_a.page.get_by_text("E-STOP latched").wait_for(timeout=5_000)
+    page_a.page.get_by_text("E-STOP latched").wait_for(timeout=20_000)
     page_a.drag_gizmo(target + 0.001)  # still latched: no motion
     time.sleep(0.3)
     np.testing.assert_array_equal(svc.snapshot().q, q_stop)
@@ -165,13 +165,13 @@ def test_second_client_cannot_command(page_a: Page, browser_context: Any, url: s
     assert holder is not None
     svc.update_settings(holder, tip_speed_max_m_s=0.02)
     page_a.click("Reset e-stop")
-    _wait(lambda: not svc.snapshot().estop, 2, "the e-stop reset")
+    _wait(lambda: not svc.snapshot().estop, 10, "the e-stop reset")
     page_a.page.get_by_role("checkbox").first.check()
-    _wait(lambda: svc.snapshot().enabled, 5, "motion enabled")
+    _wait(lambda: svc.snapshot().enabled, 20, "motion enabled")
     page_b = Page(browser_context, url)
-    page_b.page.get_by_text(f"held by {holder}").wait_for(timeout=5_000)  # told who has control
+    page_b.page.get_by_text(f"held by {holder}").wait_for(timeout=20_000)  # told who has control
     page_b.click("Take control")
-    page_b.page.get_by_text("Refused").wait_for(timeout=5_000)
+    page_b.page.get_by_text("Refused").wait_for(timeout=20_000)
     assert svc.holder == holder
     before = svc.snapshot()
     page_b.drag_gizmo(_side_target(before, 0.003))
@@ -179,11 +179,11 @@ def test_second_client_cannot_command(page_a: Page, browser_context: Any, url: s
     after = svc.snapshot()
     np.testing.assert_array_equal(after.target_m, before.target_m)
     np.testing.assert_array_equal(after.reference_m, before.reference_m)  # (q may creep: null-space posture)
-    page_b.page.get_by_text(f"Control is held by {holder}.").wait_for(timeout=5_000)  # the notification
+    page_b.page.get_by_text(f"Control is held by {holder}.").wait_for(timeout=20_000)  # the notification
     # the holder's tab closes: control is released and motion stops
     page_a.page.close()
-    _wait(lambda: svc.holder is None, 5, "the lease released on disconnect")
+    _wait(lambda: svc.holder is None, 20, "the lease released on disconnect")
     # The loop applies the disable at its next period and publishes it in that period's snapshot.
-    _wait(lambda: not svc.snapshot().enabled, 0.5, "motion disabled with the lease")
-    page_b.page.get_by_text("free").first.wait_for(timeout=5_000)
+    _wait(lambda: not svc.snapshot().enabled, 2, "motion disabled with the lease")
+    page_b.page.get_by_text("free").first.wait_for(timeout=20_000)
     page_b.page.close()

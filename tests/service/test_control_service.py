@@ -256,8 +256,11 @@ def test_loop_thread_runs_at_the_rate() -> None:
     finally:
         svc.stop()
     assert not svc.running
-    assert 120 <= snap.seq <= 160
-    assert snap.period_mean_s == pytest.approx(1 / 250, rel=0.05)
+    # A sanity check, not a timing target (that is benchmarks/loop_jitter.py): the thread runs,
+    # about at its rate and never faster, also on a loaded machine.
+    expected = 0.6 * 250
+    assert 0.4 * expected <= snap.seq <= 1.1 * expected
+    assert snap.period_mean_s >= 0.95 / 250
     seq = svc.snapshot().seq
     time.sleep(0.05)
     assert svc.snapshot().seq == seq  # stopped
