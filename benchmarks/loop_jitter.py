@@ -42,19 +42,7 @@ from typing import Any
 
 import numpy as np
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless=new",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
+from workstation.scene.chromium import CHROMIUM, CHROMIUM_ARGS
 
 #: Scene-node messages (what a scene frame consists of); GUI messages are not counted as scene updates.
 _SCENE_TYPES = [
