@@ -94,14 +94,19 @@ def start_live(lease_timeout_s: float = LEASE_TIMEOUT_S) -> Live:
     return Live(svc, server)
 
 
-@pytest.fixture(scope="module")
-def live() -> Iterator[Live]:
+def serve_live() -> Iterator[Live]:
+    """A live service + API server for one module's fixture; stopped afterwards."""
     lv = start_live()
     try:
         yield lv
     finally:
         lv.server.stop()
         lv.service.stop()
+
+
+@pytest.fixture(scope="module")
+def live() -> Iterator[Live]:
+    yield from serve_live()
 
 
 @pytest.fixture

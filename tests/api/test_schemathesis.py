@@ -15,19 +15,15 @@ from hypothesis import HealthCheck, settings  # noqa: E402
 from schemathesis.checks import not_a_server_error  # noqa: E402
 from schemathesis.specs.openapi.checks import response_schema_conformance  # noqa: E402
 
-from tests.api.conftest import TOKEN, Live, start_live  # noqa: E402
+from tests.api.conftest import TOKEN, Live, serve_live  # noqa: E402
 
 MAX_EXAMPLES = 30
 
 
 @pytest.fixture(scope="module")
 def fuzz_live() -> Iterator[Live]:
-    lv = start_live()
-    try:
-        yield lv
-    finally:
-        lv.server.stop()
-        lv.service.stop()
+    # Its own service: the fuzzed calls take the lease, e-stop and dock.
+    yield from serve_live()
 
 
 @pytest.fixture(scope="module")

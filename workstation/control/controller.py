@@ -35,6 +35,7 @@ from workstation.control.constraints import (
 )
 from workstation.control.constraints.base import BoxConstraint, RowConstraint
 from workstation.control.constraints.rcm import LINEARIZATION_MARGIN, perpendicular_basis, reference_direction
+from workstation.control.entry import checked_entry
 from workstation.control.qp import PiqpSolver, QpProblem, QpStatus
 from workstation.kinematics import ur5
 from workstation.kinematics.coupled import CoupledRobot
@@ -228,15 +229,7 @@ class Controller:
         self.solver = PiqpSolver(7, self.n_rows)
 
     def set_entry(self, rcm_m: Sequence[float] | FloatArray, entry_axis: Sequence[float] | FloatArray) -> None:
-        r = np.asarray(rcm_m, dtype=float)
-        n = np.asarray(entry_axis, dtype=float)
-        if r.shape != (3,) or not np.all(np.isfinite(r)):
-            raise ControllerError(f"rcm_m must be 3 finite numbers [m], got {rcm_m}")
-        norm = float(np.linalg.norm(n)) if n.shape == (3,) else 0.0
-        if not (math.isfinite(norm) and norm > 1e-9):
-            raise ControllerError(f"entry_axis must be a non-zero finite 3-vector, got {entry_axis}")
-        self.rcm_m = r
-        self.entry_axis = n / norm
+        self.rcm_m, self.entry_axis = checked_entry(rcm_m, entry_axis, ControllerError, "rcm_m", "entry_axis")
         self._m_ref = reference_direction(self.entry_axis)
 
     def build(

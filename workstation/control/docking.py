@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
+from workstation.control.entry import checked_entry
 from workstation.kinematics import ur5
 from workstation.kinematics.coupled import CoupledRobot
 
@@ -79,14 +80,7 @@ def dock(
         insertion_m: straight shaft beyond the hole [m].
         tol_m: accepted residual [m].
     """
-    r = np.asarray(entry_point_m, dtype=float)
-    n = np.asarray(entry_axis, dtype=float)
-    if r.shape != (3,) or not np.all(np.isfinite(r)):
-        raise DockingError(f"entry point must be 3 finite numbers [m], got {entry_point_m}")
-    norm = float(np.linalg.norm(n)) if n.shape == (3,) else 0.0
-    if not (math.isfinite(norm) and norm > 1e-9):
-        raise DockingError(f"entry axis must be a non-zero finite 3-vector, got {entry_axis}")
-    n = n / norm
+    r, n = checked_entry(entry_point_m, entry_axis, DockingError, "entry point", "entry axis")
     tool = robot.tool
     lo_ins = tool.shaft_margin_m
     hi_ins = tool.shaft_len_m - tool.shaft_margin_m
