@@ -38,6 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run even where the pre-motion dry run predicts the robot cannot follow the path",
     )
+    peers = sub.add_parser(
+        "peers",
+        help="protocol-level stand-ins for the UR controller and the cable drive (tests and demos without hardware)",
+    )
+    peers.add_argument("which", choices=["ur", "cable"], help="which peer to run")
+    peers.add_argument("peer_args", nargs=argparse.REMAINDER, help="the peer's own options (see `peers ur --help`)")
     cal = sub.add_parser("calibrate", help="fit the snake model to characterization data")
     cal.add_argument("data", help="characterization CSV (q_sdm_m, l_hat, tip_x_m, tip_y_m, tip_z_m)")
     cal.add_argument("--out", required=True, help="model JSON to write")
@@ -65,6 +71,12 @@ def _dispatch(args: argparse.Namespace) -> int:
         from workstation.headless.simulate import main_simulate
 
         return main_simulate(args.scenario, args.out, args.allow_lag)
+    if args.command == "peers":
+        if args.which == "ur":
+            from workstation.peers.ur_peer import main as peer_main
+        else:
+            from workstation.peers.cable_peer import main as peer_main
+        return peer_main(list(args.peer_args))
     if args.command == "calibrate":
         from workstation.kinematics.calibration import calibrate_main
 

@@ -274,3 +274,13 @@ def test_rejects_bad_requests(svc: ControlService) -> None:
         svc.run_path(A, [[0.4, 0.1, 0.05]], speed_m_s=-1.0)
     with pytest.raises(ServiceError, match="rate"):
         ControlService(rate_hz=0.0)
+
+
+def test_snapshots_since_returns_every_period_in_order(svc: ControlService) -> None:
+    start = svc.snapshot().seq
+    for _ in range(5):
+        svc.tick()
+    got = svc.snapshots_since(start)
+    assert [s.seq for s in got] == list(range(start + 1, start + 6))
+    assert svc.snapshots_since(got[-1].seq) == []
+    assert [s.seq for s in svc.snapshots_since(got[1].seq)] == [s.seq for s in got[2:]]

@@ -107,6 +107,9 @@ class Snapshot:
         tip_speed_m_s: the tip speed limit in force [m/s].
         held_steps: failed (held) steps since start.
         path_id: id of the running path (``run_path``'s return value), 0 when none runs.
+        arm_link: the arm driver's link state (``hardware.base.LinkState`` value; "sim" in simulation).
+        cable_link: the cable driver's link state ("sim" in simulation).
+        fault: why motion cannot run (a link fault, a protective stop, ...); "" when none.
     """
 
     seq: int
@@ -139,6 +142,13 @@ class Snapshot:
     tip_speed_m_s: float
     held_steps: int
     path_id: int = 0
+    arm_link: str = "sim"
+    cable_link: str = "sim"
+    fault: str = ""
+
+
+#: Snapshots kept for ``snapshots_since`` (8 s at 500 Hz).
+HISTORY_LEN = 4096
 
 
 @lru_cache(maxsize=16)
@@ -229,6 +239,7 @@ class ControlService:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._listeners: list[Callable[[Snapshot], None]] = []
+        self._history: deque[Snapshot] = deque(maxlen=HISTORY_LEN)
         #: Who pressed the e-stop last (None: a local caller).
         self.estop_by: str | None = None
         self._snapshot = self._make_snapshot(st.q, st.tip_m, model_tip, None, "none", "", 0.0, 0.0, Mode.DISABLED)
@@ -237,6 +248,18 @@ class ControlService:
     def snapshot(self) -> Snapshot:
         """The latest published state (never blocks)."""
         return self._snapshot
+
+    def snapshots_since(self, seq: int) -> list[Snapshot]:
+        """Every published snapshot with ``seq`` greater than ``seq``, oldest first (for recorders).
+
+        Only the last ``HISTORY_LEN`` periods are kept: a reader that falls further behind sees a
+        gap in ``seq`` (and should say so). Never blocks the loop.
+        """
+        hist = list(self._history)  # a copy: the loop may append meanwhile
+        if not hist or hist[-1].seq <= seq:
+            return []
+        first = hist[0].seq
+        return hist[max(0, seq + 1 - first) :]
 
     @property
     def holder(self) -> str | None:
@@ -494,6 +517,7 @@ class ControlService:
             now,
         )
         self._snapshot = snap
+        self._history.append(snap)
         for fn in self._listeners:
             fn(snap)
         return snap

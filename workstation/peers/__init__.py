@@ -1,0 +1,1 @@
+"""Protocol-level peers: stand-ins that speak the real wire formats, for tests and demos without hardware."""
