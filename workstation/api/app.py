@@ -59,7 +59,8 @@ from workstation.api.schemas import (
 )
 from workstation.control.trajectory import Polyline
 from workstation.control.workspace import ToolWorkspace
-from workstation.service.control_service import ControlService, NotHolderError, ServiceError
+from workstation.service.control_service import NotHolderError, ServiceError
+from workstation.service.loop_process import Service
 
 API_PREFIX = "/api/v1"
 WEB_STATIC = FsPath(__file__).resolve().parents[2] / "web_static"
@@ -111,7 +112,7 @@ class _PathMeta:
 class _Api:
     """The app's state: the service, the token, REST clients' last requests, path geometry."""
 
-    def __init__(self, service: ControlService, token: str, lease_timeout_s: float) -> None:
+    def __init__(self, service: Service, token: str, lease_timeout_s: float) -> None:
         if not (math.isfinite(lease_timeout_s) and lease_timeout_s > 0):
             raise ValueError(f"lease_timeout_s must be positive, got {lease_timeout_s}")
         self.service = service
@@ -250,7 +251,7 @@ PathId = Annotated[int, Path(ge=1, le=2**31, description="id from POST /paths")]
 
 
 def create_app(
-    service: ControlService,
+    service: Service,
     token: str,
     lease_timeout_s: float = 5.0,
     scene_port: int | None = None,

@@ -39,7 +39,8 @@ from workstation.headless.scenario import load_scenario
 from workstation.kinematics import urdf_model
 from workstation.kinematics.snake_physics import SnakePlant
 from workstation.scene import anatomy as anat
-from workstation.service.control_service import ControlService, ServiceError, Snapshot
+from workstation.service.control_service import ServiceError, Snapshot
+from workstation.service.loop_process import Service
 
 FloatArray = NDArray[np.float64]
 
@@ -136,7 +137,7 @@ class SceneViewer:
         scene_hz: scene update rate (≤ 60 Hz).
     """
 
-    def __init__(self, server: viser.ViserServer, service: ControlService, scene_hz: float = 30.0) -> None:
+    def __init__(self, server: viser.ViserServer, service: Service, scene_hz: float = 30.0) -> None:
         self.server = server
         self.service = service
         self.scene_hz = min(60.0, max(1.0, scene_hz))

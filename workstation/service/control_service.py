@@ -22,6 +22,7 @@ once per period to copy them. Commands that move the robot need the control leas
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -186,6 +187,8 @@ class ControlService:
         spin_s: the loop sleeps until this long before each deadline, then spins [s]
             (trades CPU for timing precision; 0 = sleep only).
         record_periods: keep every measured period (for the jitter benchmark).
+        q0: start configuration, shape (7,) (default: docked into ``hole_index``; docking takes
+            seconds, so callers that already know it pass it).
     """
 
     def __init__(
@@ -197,6 +200,7 @@ class ControlService:
         settings: ControllerSettings | None = None,
         spin_s: float = 0.0003,
         record_periods: bool = False,
+        q0: Sequence[float] | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):
             raise ServiceError(f"rate must be in [1, 1000] Hz, got {rate_hz}")
@@ -213,7 +217,17 @@ class ControlService:
         hole = self.holes[idx]
         self._settings = settings or ControllerSettings()
         self.controller = Controller(self.robot, hole.point_m, hole.axis, self._settings)
-        self.driver = SimDriver(self.robot, docked_q(idx, insertion_m, anatomy))
+        start_q = docked_q(idx, insertion_m, anatomy) if q0 is None else np.asarray(q0, dtype=float)
+        if q0 is not None:
+            if start_q.shape != (7,) or not np.all(np.isfinite(start_q)):
+                raise ServiceError(f"q0 must be 7 finite numbers, got {q0}")
+            d = self.robot.rcm_distance(start_q, np.asarray(hole.point_m))
+            if d > self._settings.eps_m:
+                raise ServiceError(
+                    f"q0 is not docked in {hole.name}: its shaft passes {d * 1e3:.2f} mm from the hole's center "
+                    f"(ε = {self._settings.eps_m * 1e3:.2f} mm)"
+                )
+        self.driver = SimDriver(self.robot, start_q)
 
         self._lock = threading.Lock()
         # Requests (written under the lock by any thread, consumed by the loop).
@@ -239,6 +253,9 @@ class ControlService:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._listeners: list[Callable[[Snapshot], None]] = []
+        self._pre_tick: list[Callable[[], None]] = []
+        #: How the loop thread is scheduled ("normal", "SCHED_FIFO 40", or why that was refused).
+        self.scheduling = "not started"
         self._history: deque[Snapshot] = deque(maxlen=HISTORY_LEN)
         #: Who pressed the e-stop last (None: a local caller).
         self.estop_by: str | None = None
@@ -444,8 +461,15 @@ class ControlService:
         """Call ``fn(snapshot)`` on the loop thread after each period (must be ~µs; tests only)."""
         self._listeners.append(fn)
 
+    def add_pre_tick(self, fn: Callable[[], None]) -> None:
+        """Call ``fn()`` on the loop thread at the start of each period, before requests are read
+        (the control process uses it for the shared-memory e-stop flag; must be ~µs)."""
+        self._pre_tick.append(fn)
+
     def tick(self, now_s: float | None = None) -> Snapshot:
         """Run one period (the loop calls this; tests may call it directly without the thread)."""
+        for pre in self._pre_tick:
+            pre()
         now = time.perf_counter() if now_s is None else now_s
         if self._last_tick is not None:
             self._periods.append(now - self._last_tick)
@@ -596,13 +620,26 @@ class ControlService:
             path_id=0 if path is None else path.id,
         )
 
-    def start(self) -> None:
-        """Start the loop thread (idempotent)."""
+    def start(self, fifo_priority: int | None = None) -> None:
+        """Start the loop thread (idempotent).
+
+        Args:
+            fifo_priority: if given, the loop thread asks for ``SCHED_FIFO`` at this priority
+                (1..99); if the OS refuses, it runs at normal priority and ``scheduling`` says why.
+        """
         if self._thread is not None:
             return
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
+        started = threading.Event()
+
+        def run() -> None:
+            self.scheduling = _try_fifo(fifo_priority)
+            started.set()
+            self._run()
+
+        self._thread = threading.Thread(target=run, name="control-loop", daemon=True)
         self._thread.start()
+        started.wait(1.0)
 
     def stop(self, timeout_s: float = 2.0) -> None:
         """Stop the loop thread and wait for it."""
@@ -636,6 +673,17 @@ class ControlService:
                 time.sleep(rest)
             while time.perf_counter() < deadline:
                 pass
+
+
+def _try_fifo(priority: int | None) -> str:
+    """Ask for SCHED_FIFO for the calling thread; returns how it is scheduled."""
+    if priority is None:
+        return "normal"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return f"normal (SCHED_FIFO refused: {exc})"
+    return f"SCHED_FIFO {priority}"
 
 
 def _toward(p: FloatArray, goal: FloatArray, max_step_m: float) -> FloatArray:

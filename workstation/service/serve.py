@@ -1,9 +1,10 @@
 """``workstation serve``: the control service, the viser scene and the REST API, until Ctrl-C.
 
-Starts the loop thread (rate ``--rate``), the viser server on ``--host:--port``, the scene
+Starts the control loop in its own process (``loop_process.ControlProcess``, rate ``--rate``,
+SCHED_FIFO when the OS allows), the viser server on ``--host:--port``, the scene
 update thread and the API (uvicorn on a thread, ``--api-host:--api-port``, bearer token from
-``workstation.api.auth``); prints the URLs. SIGINT/SIGTERM stop the threads, close the servers
-and exit 0.
+``workstation.api.auth``); prints the URLs. SIGINT/SIGTERM stop the threads and the control process, close
+the servers and exit 0.
 """
 
 from __future__ import annotations
@@ -16,14 +17,15 @@ from dataclasses import dataclass
 from types import FrameType
 
 from workstation.api.server import ApiServer
-from workstation.service.control_service import ControlService
+from workstation.service.control_service import ServiceError
+from workstation.service.loop_process import ControlProcess
 
 
 @dataclass
 class Workstation:
     """A running workstation: service + viser server + scene viewer."""
 
-    service: ControlService
+    service: ControlProcess
     server: object
     viewer: object
     api: ApiServer | None = None
@@ -57,9 +59,14 @@ def start_workstation(
 
     from workstation.scene.viewer import SceneViewer
 
-    service = ControlService(rate_hz=rate_hz)
-    service.start()
-    server = viser.ViserServer(host=host, port=port, label="SDM workstation", verbose=False)
+    service = ControlProcess(rate_hz=rate_hz)
+    service.launch()  # the child docks while this process opens the scene server
+    try:
+        server = viser.ViserServer(host=host, port=port, label="SDM workstation", verbose=False)
+        service.wait_ready()
+    except (OSError, ServiceError):
+        service.stop()
+        raise
     viewer = SceneViewer(server, service, scene_hz=scene_hz)
     viewer.start()
     ws = Workstation(service, server, viewer)
@@ -113,9 +120,12 @@ def main_serve(
         where = f"{host}:{port}" if api_port is None else f"{host}:{port} / {api_host}:{api_port}"
         print(f"error: cannot serve on {where}: {exc}", file=sys.stderr)
         return 2
+    except ServiceError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print(
         f"SDM workstation ready in {time.perf_counter() - t0:.1f} s: open http://{host}:{ws.port} "
-        f"(control loop {rate_hz:g} Hz; Ctrl-C to quit)",
+        f"(control loop {rate_hz:g} Hz in its own process, {ws.service.scheduling}; Ctrl-C to quit)",
         flush=True,
     )
     if ws.api is not None:

@@ -1,0 +1,203 @@
+"""Snapshots across processes: a ring of fixed-size records in shared memory, plus the e-stop flag.
+
+The control process (the only writer) appends one record per period; any number of readers in
+the workstation process copy records out without locks and without ever blocking the writer.
+
+Layout of the shared buffer (``multiprocessing`` ``RawArray``, handed to the child at spawn)::
+
+    header  int64[4]:  [0] count of records written   [1] e-stop request flag   [2..3] spare
+    seqs    int64[N]:  seq of the record in each slot (−1 while it is being written)
+    records N × RECORD (a numpy structured dtype built from ``Snapshot``'s fields)
+
+Record ``k`` (its ``Snapshot.seq``) lives in slot ``k mod N``. The writer marks the slot −1,
+writes it, stores ``k`` in ``seqs``, then raises ``count`` to ``k + 1``. A reader takes slot
+``k``'s seq, copies the record, and takes the seq again: the copy is good iff both equal ``k``
+(a seqlock per slot). This relies on stores becoming visible in program order (x86-64 TSO;
+numpy writes are plain stores); on weakly ordered CPUs the check would need fences.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+from collections.abc import Sequence
+from multiprocessing.sharedctypes import SynchronizedBase
+from typing import Any, Union, get_args, get_origin, get_type_hints
+
+import numpy as np
+
+from workstation.service.control_service import Snapshot
+
+#: Records kept (8 s at 500 Hz): a reader may fall this far behind before it loses records.
+RING_LEN = 4096
+
+_VEC_LEN = {"q": 7}  # other array fields are 3-vectors
+_STR_BYTES = {"message": 400, "fault": 400, "holder": 120}
+_DEFAULT_STR_BYTES = 24
+
+
+def _record_dtype() -> np.dtype[Any]:
+    hints = get_type_hints(Snapshot)
+    fields: list[tuple[Any, ...]] = []
+    for f in dataclasses.fields(Snapshot):
+        tp = hints[f.name]
+        if get_origin(tp) in (Union, types.UnionType):  # ``str | None``: None is stored as ""
+            tp = next(a for a in get_args(tp) if a is not type(None))
+        if tp is bool:
+            fields.append((f.name, np.bool_))
+        elif tp is int:
+            fields.append((f.name, np.int64))
+        elif tp is float:
+            fields.append((f.name, np.float64))
+        elif tp is str:
+            fields.append((f.name, f"S{_STR_BYTES.get(f.name, _DEFAULT_STR_BYTES)}"))
+        else:  # FloatArray
+            fields.append((f.name, np.float64, (_VEC_LEN.get(f.name, 3),)))
+    return np.dtype(fields)
+
+
+RECORD = _record_dtype()
+_FIELDS = [(f.name, RECORD.fields[f.name][0]) for f in dataclasses.fields(Snapshot)]  # type: ignore[index]
+_OPTIONAL_STR = {"holder"}
+_HEADER = 4
+
+
+def buffer_bytes(n: int = RING_LEN) -> int:
+    """Size of the shared buffer for ``n`` records [bytes]."""
+    return 8 * (_HEADER + n) + RECORD.itemsize * n
+
+
+def _encode(text: str, size: int) -> bytes:
+    raw = text.encode("utf-8")
+    if len(raw) <= size:
+        return raw
+    return raw[: size - 3].decode("utf-8", errors="ignore").encode("utf-8") + "…".encode()
+
+
+class SnapshotRing:
+    """Views over the shared buffer; ``write`` in the control process, the rest anywhere.
+
+    Args:
+        buf: the shared buffer (a ``RawArray`` of at least ``buffer_bytes(n)`` bytes, or any
+            writable buffer in tests).
+        n: slots.
+    """
+
+    def __init__(self, buf: Any, n: int = RING_LEN) -> None:
+        if isinstance(buf, SynchronizedBase):  # pragma: no cover - we hand out RawArrays
+            buf = buf.get_obj()
+        mem = memoryview(buf).cast("B")
+        if len(mem) < buffer_bytes(n):
+            raise ValueError(f"shared buffer too small: {len(mem)} < {buffer_bytes(n)} bytes")
+        self.n = n
+        self._header = np.frombuffer(mem, dtype=np.int64, count=_HEADER)
+        self._seqs = np.frombuffer(mem, dtype=np.int64, count=n, offset=8 * _HEADER)
+        self._records = np.frombuffer(mem, dtype=RECORD, count=n, offset=8 * (_HEADER + n))
+        self._cache: tuple[int, Snapshot] | None = None
+
+    def reset(self) -> None:
+        """Empty the ring (before the writer starts)."""
+        self._header[:] = 0
+        self._seqs[:] = -1
+
+    # ------------------------------------------------------------ writer (control process) -------
+    def write(self, snap: Snapshot) -> None:
+        """Append ``snap`` as record ``snap.seq`` (must be ``count``; ~10 µs)."""
+        k = snap.seq
+        i = k % self.n
+        self._seqs[i] = -1
+        self._records[i] = tuple(
+            _encode(getattr(snap, name) or "", dt.itemsize) if dt.kind == "S" else getattr(snap, name)
+            for name, dt in _FIELDS
+        )
+        self._seqs[i] = k
+        self._header[0] = k + 1
+
+    # ------------------------------------------------------------ e-stop flag ---------------------
+    def request_estop(self) -> None:
+        """Raise the e-stop flag (any process; the loop latches it at the start of its next period)."""
+        self._header[1] = 1
+
+    def take_estop_request(self) -> bool:
+        """True once after ``request_estop`` (the control process calls this every period)."""
+        if self._header[1] == 0:
+            return False
+        self._header[1] = 0
+        return True
+
+    def clear_estop_request(self) -> None:
+        self._header[1] = 0
+
+    # ------------------------------------------------------------ readers -------------------------
+    @property
+    def count(self) -> int:
+        """Records written so far (the next record's seq)."""
+        return int(self._header[0])
+
+    def _read(self, k: int) -> Snapshot | None:
+        i = k % self.n
+        if self._seqs[i] != k:
+            return None
+        rec = self._records[i].copy()
+        if self._seqs[i] != k:  # overwritten while we copied
+            return None
+        return _decode(rec)
+
+    def latest(self) -> Snapshot | None:
+        """The newest record (None before the first one); decoded once per new record."""
+        for _ in range(8):
+            c = self.count
+            if c == 0:
+                return None
+            if self._cache is not None and self._cache[0] == c - 1:
+                return self._cache[1]
+            snap = self._read(c - 1)
+            if snap is not None:
+                self._cache = (c - 1, snap)
+                return snap
+        return self._cache[1] if self._cache else None  # pragma: no cover - writer lapped us 8 times
+
+    def since(self, seq: int) -> list[Snapshot]:
+        """Every record newer than ``seq`` still in the ring, oldest first (a gap means records were
+        overwritten before they were read)."""
+        c = self.count
+        out: list[Snapshot] = []
+        for k in range(max(seq + 1, c - self.n + 1), c):
+            snap = self._read(k)
+            if snap is not None:
+                out.append(snap)
+        return out
+
+
+def _decode(rec: np.void) -> Snapshot:
+    kw: dict[str, Any] = {}
+    for name, dt in _FIELDS:
+        v = rec[name]
+        if dt.kind == "S":
+            s = bytes(v).decode("utf-8", errors="replace")
+            kw[name] = (s or None) if name in _OPTIONAL_STR else s
+        elif dt.kind == "b":
+            kw[name] = bool(v)
+        elif dt.kind == "i":
+            kw[name] = int(v)
+        elif dt.shape:
+            a = np.array(v, dtype=float)
+            a.flags.writeable = False
+            kw[name] = a
+        else:
+            kw[name] = float(v)
+    return Snapshot(**kw)
+
+
+def snapshots_equal(a: Snapshot, b: Snapshot, fields: Sequence[str] | None = None) -> bool:
+    """Field-wise equality (arrays compared exactly) — for tests."""
+    for f in dataclasses.fields(Snapshot):
+        if fields is not None and f.name not in fields:
+            continue
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            if not np.array_equal(x, y):
+                return False
+        elif x != y:
+            return False
+    return True
