@@ -11,18 +11,20 @@ that the reference reaches each posted target before the next one, so "the robot
 one meaning: the first loop period whose snapshot carries the new target and a moved reference.
 
 Measured:
-- loop periods (the service's ``period_log``): error ``|T_k − T|`` median / p99 / max and the
+- loop periods (``Snapshot.period_s`` of every period, drained from the control process's
+  shared-memory ring): error ``|T_k − T|`` median / p99 / max and the
   share of missed periods (``T_k > 1.5 T``: at least one deadline skipped), for the phase in which
   the browsers connect and load the scene, and for the drag window;
 - scene updates each client receives: websocket batches (one per server flush) that reach the
   page's main thread and carry scene-node messages, per second (counted in the page by a hook on
   the worker's ``onmessage``); and the scene thread's flushes per second on the server;
 - drag latency: the page's send time (``performance.timeOrigin + now()``, wall clock) to the first
-  snapshot with that target and a moved reference (loop thread, ``time.time()``), median / p95 /
+  snapshot with that target and a moved reference (``Snapshot.wall_s``), median / p95 /
   max; split into page → server callback and server callback → loop.
 
 The workstation runs in its own process so that Playwright's driver traffic does not share its
-GIL. Run: ``python benchmarks/loop_jitter.py [--seconds 60] [--rate 500] [--clients 2]``.
+GIL; its control loop runs in a process of its own (``ControlProcess``, SCHED_FIFO if allowed).
+Run: ``python benchmarks/loop_jitter.py [--seconds 60] [--rate 500] [--clients 2]``.
 """
 
 from __future__ import annotations
@@ -123,36 +125,46 @@ _STOP_DRAG = """
 
 # ------------------------------------------------------------------ the workstation (child) ------
 def _child(args: argparse.Namespace) -> None:
-    """Run the workstation; stdin lines: ``mark NAME`` (timestamp + scene flushes), ``stop``."""
-    if args.switch_interval > 0:
-        sys.setswitchinterval(args.switch_interval)
+    """Run the workstation; stdin lines: ``mark NAME`` (wall time + scene flushes), ``stop``.
+
+    The control loop runs in its own process (``ControlProcess``); a thread here drains every
+    period's snapshot from its shared-memory ring (8 s deep at 500 Hz) twice a second.
+    """
     import socket
 
-    from workstation.service.serve import start_workstation
+    from workstation.service.serve import raise_priority, start_workstation
 
+    priority = raise_priority() if not args.no_nice else "nice 0"
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = int(s.getsockname()[1])
-    ws = start_workstation(host="127.0.0.1", port=port, rate_hz=args.rate, scene_hz=args.scene_hz)
+    ws = start_workstation(
+        host="127.0.0.1",
+        port=port,
+        rate_hz=args.rate,
+        scene_hz=args.scene_hz,
+        fifo_priority=None if args.no_fifo else 40,
+    )
     svc = ws.service
-    svc.period_log = []
-    if args.rt:
-        _set_fifo(svc._thread.native_id)  # type: ignore[union-attr]
     if args.no_scene_thread:
         ws.viewer.stop()  # type: ignore[attr-defined]
-    targets: list[tuple[float, float, float, float, bool]] = []  # wall s, target, reference moved
-    last = {"target": b"", "ref": svc.snapshot().reference_m.tobytes()}
+    snaps: list[Any] = []
+    lost = [0]
+    done = threading.Event()
 
-    def on_snap(snap: Any) -> None:  # loop thread: a few µs
-        tb = snap.target_m.tobytes()
-        rb = snap.reference_m.tobytes()
-        if tb != last["target"]:
-            last["target"] = tb
-            t = snap.target_m
-            targets.append((time.time(), float(t[0]), float(t[1]), float(t[2]), rb != last["ref"]))
-        last["ref"] = rb
+    def drain() -> None:
+        last = svc.snapshot().seq
+        finished = False
+        while not finished:
+            finished = done.wait(0.5)  # one last drain after ``done``
+            new = svc.snapshots_since(last)
+            if new:
+                lost[0] += new[0].seq - last - 1
+                snaps.extend((s.wall_s, s.period_s, s.target_m.tobytes(), s.reference_m.tobytes()) for s in new)
+                last = new[-1].seq
 
-    svc.add_listener(on_snap)
+    drainer = threading.Thread(target=drain, daemon=True)
+    drainer.start()
     received: list[tuple[float, float, float, float]] = []  # wall s, gizmo position (server callback)
 
     def on_gizmo(ev: Any) -> None:
@@ -163,7 +175,16 @@ def _child(args: argparse.Namespace) -> None:
     ws.viewer.gizmo.on_update(on_gizmo)  # type: ignore[attr-defined]
     snap = svc.snapshot()
     print(
-        "READY " + json.dumps({"port": port, "tip": snap.model_tip_m.tolist(), "axis": snap.entry_axis.tolist()}),
+        "READY "
+        + json.dumps(
+            {
+                "port": port,
+                "tip": snap.model_tip_m.tolist(),
+                "axis": snap.entry_axis.tolist(),
+                "scheduling": svc.scheduling,
+                "priority": priority,
+            }
+        ),
         flush=True,
     )
     marks: dict[str, tuple[float, int]] = {}
@@ -172,67 +193,33 @@ def _child(args: argparse.Namespace) -> None:
         if not cmd:
             continue
         if cmd[0] == "mark":
-            marks[cmd[1]] = (time.perf_counter(), int(ws.viewer.frames_sent))  # type: ignore[attr-defined]
+            marks[cmd[1]] = (time.time(), int(ws.viewer.frames_sent))  # type: ignore[attr-defined]
         elif cmd[0] == "stop":
             break
-    log = list(svc.period_log)
-    t_start = svc._t_start
+    done.set()
+    drainer.join(5)
     held = svc.snapshot().held_steps
     ws.close()
+    targets: list[tuple[float, float, float, float, bool]] = []  # wall s, target, reference moved
+    prev_t, prev_r = b"", b""
+    for wall, _, tb, rb in snaps:
+        if tb != prev_t:
+            t = np.frombuffer(tb)
+            targets.append((wall, float(t[0]), float(t[1]), float(t[2]), rb != prev_r))
+            prev_t = tb
+        prev_r = rb
     out = {
-        "t_start": t_start,
-        "periods": log,
+        "period_wall": [w for w, *_ in snaps],
+        "periods": [p for _, p, *_ in snaps],
+        "lost_records": lost[0],
         "marks": marks,
         "targets": targets,
         "received": received,
         "held_steps": held,
-        "switch_interval": sys.getswitchinterval(),
+        "scheduling": svc.scheduling,
+        "priority": priority,
     }
     Path(args.out).write_text(json.dumps(out))
-    print("DONE", flush=True)
-
-
-def _set_fifo(tid: int | None) -> None:
-    """Experiment: SCHED_FIFO (priority 50) for one thread (Linux, needs CAP_SYS_NICE)."""
-    os.sched_setscheduler(tid or 0, os.SCHED_FIFO, os.sched_param(50))
-
-
-def _shadow(args: argparse.Namespace) -> None:
-    """Experiment: a ControlService alone in its own process (no scene, no server), tracking a
-    circle posted at ``--drag-hz`` by a thread, as the loop would run in a process of its own."""
-    from workstation.service.control_service import ControlService
-
-    svc = ControlService(rate_hz=args.rate, record_periods=True)
-    svc.start()
-    if args.rt:
-        _set_fifo(svc._thread.native_id)  # type: ignore[union-attr]
-    svc.take_control("shadow")
-    svc.enable("shadow")
-    snap = svc.snapshot()
-    c, axis = np.asarray(snap.model_tip_m), np.asarray(snap.entry_axis)
-    u = np.cross(axis, [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(axis, u)
-    stop = threading.Event()
-
-    def drag() -> None:
-        t0 = time.perf_counter()
-        while not stop.wait(1.0 / args.drag_hz):
-            a = 2 * np.pi * (time.perf_counter() - t0) / args.circle_s
-            svc.set_target("shadow", c + args.radius_m * ((np.cos(a) - 1) * u + np.sin(a) * v))
-
-    threading.Thread(target=drag, daemon=True).start()
-    print("READY {}", flush=True)
-    marks: dict[str, tuple[float, int]] = {}
-    for line in sys.stdin:
-        cmd = line.split()
-        if cmd and cmd[0] == "mark":
-            marks[cmd[1]] = (time.perf_counter(), 0)
-        elif cmd and cmd[0] == "stop":
-            break
-    stop.set()
-    svc.stop()
-    Path(args.out).write_text(json.dumps({"t_start": svc._t_start, "periods": svc.period_log, "marks": marks}))
     print("DONE", flush=True)
 
 
@@ -240,13 +227,14 @@ def _shadow(args: argparse.Namespace) -> None:
 class _Child:
     def __init__(self, args: argparse.Namespace, out: Path, role: str = "--child") -> None:
         cmd = [sys.executable, __file__, role, "--rate", str(args.rate), "--scene-hz", str(args.scene_hz)]
-        cmd += ["--out", str(out), "--switch-interval", str(args.switch_interval)]
+        cmd += ["--out", str(out)]
         cmd += ["--drag-hz", str(args.drag_hz), "--radius-m", str(args.radius_m), "--circle-s", str(args.circle_s)]
         if args.no_scene_thread:
             cmd.append("--no-scene-thread")
-        if args.rt:
-            cmd.append("--rt")
-        self.peer: _Child | None = None
+        if args.no_fifo:
+            cmd.append("--no-fifo")
+        if args.no_nice:
+            cmd.append("--no-nice")
         root = Path(__file__).resolve().parents[1]
         env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
@@ -267,8 +255,6 @@ class _Child:
 
     def mark(self, name: str) -> None:
         self.send(f"mark {name}")
-        if self.peer is not None:
-            self.peer.mark(name)
 
     def finish(self) -> None:
         self.send("stop")
@@ -307,8 +293,6 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="sdm-jitter-") as tmp:
         out = Path(tmp) / "child.json"
         child = _Child(args, out)
-        shadow = _Child(args, Path(tmp) / "shadow.json", "--shadow") if args.shadow_loop else None
-        child.peer = shadow
         url = f"http://127.0.0.1:{child.info['port']}"
         pages: list[Any] = []
         ctxs: list[Any] = []
@@ -361,11 +345,7 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
                     ctx.close()
         finally:
             child.finish()
-            if shadow is not None:
-                shadow.finish()
         data = json.loads(out.read_text())
-        if shadow is not None:
-            data["shadow"] = json.loads((Path(tmp) / "shadow.json").read_text())
     data.update(sends=sends, batches=batches, types=types, wall=wall)
     return data
 
@@ -398,10 +378,10 @@ def _first_match(t_from: float, p: np.ndarray, ev: np.ndarray, tol: float = 1e-7
 def analyse(d: dict[str, Any], rate_hz: float) -> dict[str, Any]:
     T = 1.0 / rate_hz
     periods = np.asarray(d["periods"])
-    ends = d["t_start"] + np.cumsum(periods)  # perf_counter time at which each period ended
+    ends = np.asarray(d["period_wall"])  # wall time at the start of the period that ended the interval
     m = d["marks"]
     phases = {
-        "before clients (scene thread only)": (d["t_start"] + 1.0, m["idle_end"][0]),
+        "before clients (scene thread only)": (ends[0] + 1.0, m["idle_end"][0]),
         "clients connecting + taking control": (m["connect_start"][0], m["connect_end"][0]),
         "drag window (all clients connected)": (m["measure_start"][0], m["measure_end"][0]),
     }
@@ -455,17 +435,6 @@ def analyse(d: dict[str, Any], rate_hz: float) -> dict[str, Any]:
             recv.append(t_r - t_send)
             loop_lat.append(t_m - t_r)
     drag_s = (w1 - w0) / 1e3
-    if "shadow" in d:
-        sh = d["shadow"]
-        sp = np.asarray(sh["periods"])
-        se = sh["t_start"] + np.cumsum(sp)
-        sm = sh["marks"]
-        for name, (k0, k1) in {
-            "own-process loop: clients connecting": ("connect_start", "connect_end"),
-            "own-process loop: drag window": ("measure_start", "measure_end"),
-        }.items():
-            a, b = sm[k0][0], sm[k1][0]
-            loop[name] = _period_stats(sp[(se > a) & (se <= b)], T) | {"seconds": b - a}
     return {
         "loop": loop,
         "stalls": stalls,
@@ -481,7 +450,9 @@ def analyse(d: dict[str, Any], rate_hz: float) -> dict[str, Any]:
             "server_to_loop": np.asarray(loop_lat) * 1e3,
         },
         "held_steps": d["held_steps"],
-        "switch_interval": d["switch_interval"],
+        "scheduling": d["scheduling"],
+        "priority": d["priority"],
+        "lost_records": d["lost_records"],
         "types": d["types"],
     }
 
@@ -491,12 +462,13 @@ def _q(a: np.ndarray, p: float) -> str:
 
 
 def report(r: dict[str, Any], args: argparse.Namespace) -> None:
-    extra = (", scene thread OFF" if args.no_scene_thread else "") + (", loop SCHED_FIFO" if args.rt else "")
+    extra = ", scene thread OFF" if args.no_scene_thread else ""
     print(
-        f"\nloop jitter: {args.rate:g} Hz loop (T = {1e3 / args.rate:.3f} ms), scene {args.scene_hz:g} Hz, "
+        f"\nloop jitter: {args.rate:g} Hz loop (T = {1e3 / args.rate:.3f} ms) in its own process "
+        f"({r['scheduling']}), scene {args.scene_hz:g} Hz (workstation {r['priority']}), "
         f"{args.clients} Chromium client(s), drag {args.drag_hz:g} Hz for {args.seconds:g} s "
-        f"(Python {platform.python_version()}, {os.cpu_count()} CPUs, switch interval "
-        f"{r['switch_interval'] * 1e3:g} ms{extra})"
+        f"(Python {platform.python_version()}, {os.cpu_count()} CPUs{extra}); "
+        f"periods not drained from the ring: {r['lost_records']}"
     )
     print(
         f"\n{'phase':<38} {'s':>5} {'periods':>8} {'|err| med ms':>12} {'p99 ms':>8} {'max ms':>8} "
@@ -560,23 +532,16 @@ def main() -> None:
     ap.add_argument("--radius-m", type=float, default=0.002, help="radius of the dragged circle [m]")
     ap.add_argument("--circle-s", type=float, default=4.0, help="time per circle [s]")
     ap.add_argument("--settle", type=float, default=2.0, help="wait after connecting before measuring [s]")
-    ap.add_argument("--switch-interval", type=float, default=0.0, help="sys.setswitchinterval in the workstation")
-    ap.add_argument("--rt", action="store_true", help="experiment: SCHED_FIFO for the loop thread")
-    ap.add_argument(
-        "--shadow-loop", action="store_true", help="experiment: also run a ControlService alone in its own process"
-    )
+    ap.add_argument("--no-nice", action="store_true", help="experiment: the workstation at nice 0 (serve asks -5)")
+    ap.add_argument("--no-fifo", action="store_true", help="experiment: normal scheduling for the loop (no SCHED_FIFO)")
     ap.add_argument("--no-scene-thread", action="store_true", help="experiment: stop the scene update thread")
     ap.add_argument("--json", type=str, default="", help="also write the raw measurements here")
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--shadow", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", type=str, default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         _child(args)
-        return
-    if args.shadow:
-        _shadow(args)
         return
     data = _run(args)
     if args.json:

@@ -111,6 +111,7 @@ class Snapshot:
         arm_link: the arm driver's link state (``hardware.base.LinkState`` value; "sim" in simulation).
         cable_link: the cable driver's link state ("sim" in simulation).
         fault: why motion cannot run (a link fault, a protective stop, ...); "" when none.
+        wall_s: wall-clock time (``time.time()``, Unix epoch) at the start of the period [s].
     """
 
     seq: int
@@ -146,6 +147,7 @@ class Snapshot:
     arm_link: str = "sim"
     cable_link: str = "sim"
     fault: str = ""
+    wall_s: float = 0.0
 
 
 #: Snapshots kept for ``snapshots_since`` (8 s at 500 Hz).
@@ -618,6 +620,7 @@ class ControlService:
             tip_speed_m_s=self._settings.tip_speed_max_m_s,
             held_steps=self._held,
             path_id=0 if path is None else path.id,
+            wall_s=time.time(),
         )
 
     def start(self, fifo_priority: int | None = None) -> None:

@@ -337,6 +337,12 @@ def _child_main(conn: Connection, buf: Any, params: dict[str, Any], fifo_priorit
 
     svc.add_pre_tick(pre_tick)
     svc.start(fifo_priority)
+    # This thread serves requests and so holds the GIL now and then: were it preempted by other
+    # programs meanwhile, the SCHED_FIFO loop would wait for it (priority inversion). So it runs
+    # just below the loop's priority, except for the heavy requests (``_HEAVY``).
+    request_fifo = fifo_priority is not None and svc.scheduling.startswith("SCHED_FIFO")
+    if request_fifo:
+        _set_fifo(max(1, (fifo_priority or 2) - 1))
     conn.send(("ready", svc.scheduling))
     try:
         while not lost.is_set():
@@ -349,7 +355,12 @@ def _child_main(conn: Connection, buf: Any, params: dict[str, Any], fifo_priorit
             if name == "stop":
                 conn.send(("ok", None, svc.holder))
                 break
-            conn.send(_serve(svc, ring, name, args))
+            if request_fifo and name in _HEAVY:
+                _set_fifo(None)
+                conn.send(_serve(svc, ring, name, args))
+                _set_fifo(max(1, (fifo_priority or 2) - 1))
+            else:
+                conn.send(_serve(svc, ring, name, args))
     except (OSError, EOFError):
         pass
     finally:
@@ -360,6 +371,20 @@ def _child_main(conn: Connection, buf: Any, params: dict[str, Any], fifo_priorit
         while svc.snapshot().seq == seq and time.monotonic() < deadline and svc.running:
             time.sleep(svc.period_s)
         svc.stop()
+
+
+#: Requests that compute for milliseconds to seconds (docking IK, building a controller): served at
+#: normal priority so they cannot starve other programs.
+_HEAVY = frozenset({"redock", "update_settings"})
+
+
+def _set_fifo(priority: int | None) -> None:
+    """SCHED_FIFO at ``priority`` for the calling thread, or back to normal scheduling (None)."""
+    with contextlib.suppress(OSError):
+        if priority is None:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        else:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
 def _serve(svc: ControlService, ring: SnapshotRing, name: str, args: tuple[Any, ...]) -> tuple[Any, ...]:

@@ -9,6 +9,7 @@ the servers and exit 0.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -43,6 +44,21 @@ class Workstation:
         self.server.stop()  # type: ignore[attr-defined]
 
 
+#: Nice value ``serve`` asks for (below 0: ahead of ordinary programs, e.g. a browser's renderer
+#: on the same machine, so the scene and the API keep their rates; the loop is SCHED_FIFO anyway).
+SERVE_NICE = -5
+
+
+def raise_priority(nice: int = SERVE_NICE) -> str:
+    """Ask for ``nice`` for this thread and the threads it starts later (Linux nice is per thread,
+    inherited at creation): call before starting the servers. Returns what happened."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except (OSError, AttributeError) as exc:
+        return f"nice 0 ({exc.__class__.__name__}: {exc})"
+    return f"nice {nice}"
+
+
 def start_workstation(
     host: str = "127.0.0.1",
     port: int = 8080,
@@ -52,14 +68,16 @@ def start_workstation(
     api_port: int | None = None,
     token: str | None = None,
     lease_timeout_s: float = 5.0,
+    fifo_priority: int | None = 40,
 ) -> Workstation:
     """Dock, start the loop, open the viser server and the scene, and the API if ``api_port`` is
-    given (with ``token``, required then); returns when all run."""
+    given (with ``token``, required then); returns when all run. ``fifo_priority``: SCHED_FIFO
+    priority asked for the loop (None: normal scheduling)."""
     import viser
 
     from workstation.scene.viewer import SceneViewer
 
-    service = ControlProcess(rate_hz=rate_hz)
+    service = ControlProcess(rate_hz=rate_hz, fifo_priority=fifo_priority)
     service.launch()  # the child docks while this process opens the scene server
     try:
         server = viser.ViserServer(host=host, port=port, label="SDM workstation", verbose=False)
@@ -100,6 +118,7 @@ def main_serve(
     from workstation.api.auth import TokenError, load_or_create_token
 
     t0 = time.perf_counter()
+    priority = raise_priority()
     token = None
     if api_port is not None:
         try:
@@ -125,7 +144,8 @@ def main_serve(
         return 2
     print(
         f"SDM workstation ready in {time.perf_counter() - t0:.1f} s: open http://{host}:{ws.port} "
-        f"(control loop {rate_hz:g} Hz in its own process, {ws.service.scheduling}; Ctrl-C to quit)",
+        f"(control loop {rate_hz:g} Hz in its own process, {ws.service.scheduling}; scene and API {priority}; "
+        "Ctrl-C to quit)",
         flush=True,
     )
     if ws.api is not None:
