@@ -159,14 +159,14 @@ def test_failed_solve_holds(svc: ControlService) -> None:
     commands = svc.driver.commands
     for _ in range(10):
         snap = svc.tick()
-    assert svc.driver.commands == commands
-    np.testing.assert_array_equal(snap.q, before.q)
+        np.testing.assert_array_equal(snap.q, before.q)  # every period: the same q, never a jump
+    assert svc.driver.commands == commands + 10  # holding re-sends the last commanded q (servo stream alive)
     np.testing.assert_array_equal(snap.reference_m, before.reference_m)  # the reference waits too
     assert snap.mode == Mode.HOLD.value and snap.status == "infeasible" and snap.message == "injected"
     assert snap.held_steps == 10
     svc.controller.step = real_step  # type: ignore[method-assign]
     assert svc.tick().status == "solved"
-    assert svc.driver.commands == commands + 1
+    assert svc.driver.commands == commands + 11
 
 
 def test_redock_only_when_disabled(svc: ControlService) -> None:

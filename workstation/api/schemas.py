@@ -139,7 +139,7 @@ class StateOut(_Out):
     period_mean_s: float = Field(description="mean loop period over the last second [s]")
     period_max_s: float = Field(description="largest loop period over the last second [s]")
     rate_hz: float = Field(description="nominal loop rate [Hz]")
-    mode: Literal["disabled", "idle", "tracking", "path", "hold", "estop"]
+    mode: Literal["disabled", "idle", "tracking", "path", "hold", "estop", "fault"]
     enabled: bool
     estop: bool
     holder: str | None = Field(description="who holds the control lease")
@@ -148,6 +148,11 @@ class StateOut(_Out):
     path_progress: float = Field(description="fraction of the running path done, 0..1")
     tip_speed_m_s: float = Field(description="tip speed limit in force [m/s]")
     held_steps: int = Field(description="failed (held) steps since start")
+    arm_link: str = Field(description="arm link: disconnected, connecting, ready, moving or fault")
+    cable_link: str = Field(description="cable drive link: disconnected, connecting, ready, moving or fault")
+    fault: str = Field(description="why motion cannot run now (lost link, protective stop, drive fault); '' if none")
+    hardware: bool = Field(description="true: the real robot (network drivers); false: simulation")
+    wall_s: float = Field(description="wall-clock time of the period (Unix epoch) [s]")
 
     @classmethod
     def from_snapshot(cls, s: Snapshot) -> StateOut:
@@ -182,6 +187,11 @@ class StateOut(_Out):
             path_progress=s.path_progress,
             tip_speed_m_s=s.tip_speed_m_s,
             held_steps=s.held_steps,
+            arm_link=s.arm_link,
+            cable_link=s.cable_link,
+            fault=s.fault,
+            hardware=s.hardware,
+            wall_s=s.wall_s,
         )
 
 

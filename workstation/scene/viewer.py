@@ -456,6 +456,8 @@ class SceneViewer:
             else:
                 who = f"held by **{snap.holder}** (you are {me}, view only)"
             status = f"**Control:** {who}" + ("  \n🛑 **E-STOP latched**" if snap.estop else "")
+            if snap.fault:
+                status += f"  \n⚠️ **Fault:** {snap.fault}"
             _set_if_changed(p, "status", p.status, "content", status)
             if p.enable.value != snap.enabled:
                 p.enable.value = snap.enabled
@@ -470,6 +472,8 @@ class SceneViewer:
                 f"| loop | {loop_hz:.1f} Hz (max period {snap.period_max_s * 1e3:.2f} ms) |\n"
                 f"| solver | {snap.status} {snap.message} |\n"
                 f"| hole | {self.service.holes[snap.hole_index].name} |\n"
+                f"| robot | {'hardware' if snap.hardware else 'simulation'}: arm {snap.arm_link}, "
+                f"cable {snap.cable_link} |\n"
                 f"| path | {snap.path_progress * 100:.0f} % |"
             )
             _set_if_changed(p, "readout", p.readout, "content", text)

@@ -3,12 +3,15 @@
 Per period ``k`` (nominal period ``T = 1 / rate_hz``):
 
 1. apply pending requests posted by other threads (e-stop, enable, new entry, new settings);
-2. ``read()`` the driver: ``q`` and the physical tip;
+2. ``read()`` the robot (``hardware.robot.Robot``: arm + cable drivers): ``q``, the tip, and
+   whether both links are usable — if not while enabled, motion is disabled at once, the drivers
+   are told to hold, and ``Snapshot.fault`` says why (enable is refused until it clears);
 3. move the reference ``p_ref`` toward the goal by at most ``v_max · T`` (the tip speed limit):
    the goal is the posted target, or the point at arc length ``s`` of a running path
    (``s`` advances by ``v · T`` once the reference has reached the path);
 4. if motion is enabled and no e-stop is latched: ``Controller.step(q, p_ref, T)``; a solved
-   step is commanded, a failed one holds (nothing is commanded, the reference does not advance);
+   step is commanded, a failed one holds (the last commanded ``q`` is sent again — no jump, and
+   the arm's servo stream and watchdog stay alive — and the reference does not advance);
 5. publish an immutable ``Snapshot`` (atomic reference swap; readers never block the loop).
 
 While disabled the reference follows the measured (model) tip, so enabling never jumps.
@@ -37,10 +40,11 @@ from numpy.typing import NDArray
 from workstation.control.controller import Controller, ControllerSettings
 from workstation.control.docking import dock
 from workstation.control.trajectory import Polyline
+from workstation.hardware.robot import Robot
+from workstation.hardware.sim import SimArm, SimCable
 from workstation.kinematics.coupled import CoupledRobot
 from workstation.kinematics.snake import load_default
 from workstation.scene.anatomy import DEFAULT_ANATOMY, Anatomy
-from workstation.service.sim_driver import SimDriver
 
 FloatArray = NDArray[np.float64]
 
@@ -65,6 +69,7 @@ class Mode(StrEnum):
     PATH = "path"  # enabled, running a path
     HOLD = "hold"  # enabled, the last solve failed: holding still
     ESTOP = "estop"  # e-stop latched
+    FAULT = "fault"  # a link or the robot forbids motion (see ``Snapshot.fault``)
 
 
 def _ro(a: FloatArray | Sequence[float]) -> FloatArray:
@@ -81,7 +86,8 @@ class Snapshot:
         seq: period counter (0 = before the first period).
         t_s: time since the loop started [s].
         q: configuration, 6 joints [rad] + cable [m]. Shape (7,).
-        tip_m: tip of the physical snake (the driver's measurement) [m]. Shape (3,).
+        tip_m: tip of the physical snake [m], shape (3,): the plant model at the measured ``q``
+            (in simulation the plant itself; on hardware an estimate — there is no tip sensor).
         model_tip_m: tip of the fitted model at ``q`` [m]. Shape (3,).
         target_m: the goal the reference is moving toward (posted target or path point) [m].
         reference_m: the rate-limited reference handed to the controller [m]. Shape (3,).
@@ -108,10 +114,11 @@ class Snapshot:
         tip_speed_m_s: the tip speed limit in force [m/s].
         held_steps: failed (held) steps since start.
         path_id: id of the running path (``run_path``'s return value), 0 when none runs.
-        arm_link: the arm driver's link state (``hardware.base.LinkState`` value; "sim" in simulation).
-        cable_link: the cable driver's link state ("sim" in simulation).
+        arm_link: the arm driver's link state (``hardware.base.LinkState`` value).
+        cable_link: the cable driver's link state.
         fault: why motion cannot run (a link fault, a protective stop, ...); "" when none.
         wall_s: wall-clock time (``time.time()``, Unix epoch) at the start of the period [s].
+        hardware: the robot is real (network drivers), not simulated.
     """
 
     seq: int
@@ -148,6 +155,7 @@ class Snapshot:
     cable_link: str = "sim"
     fault: str = ""
     wall_s: float = 0.0
+    hardware: bool = False
 
 
 #: Snapshots kept for ``snapshots_since`` (8 s at 500 Hz).
@@ -190,7 +198,10 @@ class ControlService:
             (trades CPU for timing precision; 0 = sleep only).
         record_periods: keep every measured period (for the jitter benchmark).
         q0: start configuration, shape (7,) (default: docked into ``hole_index``; docking takes
-            seconds, so callers that already know it pass it).
+            seconds, so callers that already know it pass it). Simulation only.
+        driver: the robot (connected); default: simulated arm + cable at ``q0``. With a hardware
+            robot the start configuration is what it measures, and re-docking is refused (it
+            would move the tool out of the bone).
     """
 
     def __init__(
@@ -203,6 +214,7 @@ class ControlService:
         spin_s: float = 0.0003,
         record_periods: bool = False,
         q0: Sequence[float] | None = None,
+        driver: Robot | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):
             raise ServiceError(f"rate must be in [1, 1000] Hz, got {rate_hz}")
@@ -219,8 +231,10 @@ class ControlService:
         hole = self.holes[idx]
         self._settings = settings or ControllerSettings()
         self.controller = Controller(self.robot, hole.point_m, hole.axis, self._settings)
+        if driver is not None:
+            q0 = driver.read().q.tolist()
         start_q = docked_q(idx, insertion_m, anatomy) if q0 is None else np.asarray(q0, dtype=float)
-        if q0 is not None:
+        if q0 is not None and driver is None:
             if start_q.shape != (7,) or not np.all(np.isfinite(start_q)):
                 raise ServiceError(f"q0 must be 7 finite numbers, got {q0}")
             d = self.robot.rcm_distance(start_q, np.asarray(hole.point_m))
@@ -229,7 +243,15 @@ class ControlService:
                     f"q0 is not docked in {hole.name}: its shaft passes {d * 1e3:.2f} mm from the hole's center "
                     f"(ε = {self._settings.eps_m * 1e3:.2f} mm)"
                 )
-        self.driver = SimDriver(self.robot, start_q)
+        if driver is None:
+            driver = Robot(SimArm(start_q[:6]), SimCable(float(start_q[6])), self.robot)
+            driver.connect()
+        self.driver = driver
+        self.hardware = driver.kind != "sim"
+        self._q_cmd: FloatArray | None = None  # last commanded configuration (loop-owned)
+        self._was_enabled = False
+        self._fault = ""
+        self._links = ("ready", "ready")
 
         self._lock = threading.Lock()
         # Requests (written under the lock by any thread, consumed by the loop).
@@ -338,7 +360,24 @@ class ControlService:
 
     # ---------------------------------------------------------------- motion ------------------
     def enable(self, client_id: str) -> None:
-        """Enable motion (the holder only; refused while the e-stop is latched)."""
+        """Enable motion (the holder only). Refused, with the reason, while the e-stop is latched,
+        while a link or the robot forbids motion (``Robot.motion_refusal``: lost link, protective
+        stop, drive fault, measured joints off the model), or when the shaft is not in the hole."""
+        with self._lock:
+            self._require(client_id)
+            if self._estop:
+                raise ServiceError("e-stop is latched: reset it first")
+        why = self.driver.motion_refusal(self._q_cmd)
+        if why:
+            raise ServiceError(f"cannot enable motion: {why}; reset once it is cleared")
+        q = self.driver.read().q
+        hole = self.holes[self._hole_index]
+        d = self.robot.rcm_distance(np.asarray(q), np.asarray(hole.point_m))
+        if d > self._settings.eps_m:
+            raise ServiceError(
+                f"cannot enable motion: the shaft passes {d * 1e3:.2f} mm from {hole.name}'s center "
+                f"(ε = {self._settings.eps_m * 1e3:.2f} mm): the tool is not docked"
+            )
         with self._lock:
             self._require(client_id)
             if self._estop:
@@ -363,10 +402,13 @@ class ControlService:
             self.estop_by = client_id
 
     def reset_estop(self, client_id: str) -> None:
-        """Clear the e-stop latch (the holder only); motion stays disabled until ``enable``."""
+        """Clear the e-stop latch and try to clear driver faults (the holder only; may block while a
+        lost link reconnects); motion stays disabled until ``enable``."""
         with self._lock:
             self._require(client_id)
             self._estop = False
+        if self.driver.read().fault:
+            self.driver.reset()
 
     def set_target(self, client_id: str, target_m: Sequence[float] | FloatArray) -> None:
         """Post a tip target [m] (world); stops a running path. The reference moves toward it."""
@@ -426,6 +468,11 @@ class ControlService:
             self._require(client_id)
             if self._enabled:
                 raise ServiceError("disable motion before re-docking")
+        if self.hardware:
+            raise ServiceError(
+                "re-docking would move the tool out of the bone: with the real robot, bring it to the new "
+                "hole with the teach pendant and restart the workstation"
+            )
         q = docked_q(hole_index, self.insertion_m, self.anatomy)
         with self._lock:
             self._require(client_id)
@@ -494,16 +541,28 @@ class ControlService:
             hole = self.holes[idx]
             self._hole_index = idx
             self.controller.set_entry(hole.point_m, hole.axis)
-            self.driver.command(q_dock)
+            self.driver.place(q_dock)
+            self._q_cmd = None
         if new_ctrl is not None:
             self.controller = new_ctrl
             self.controller.set_entry(self.holes[self._hole_index].point_m, self.holes[self._hole_index].axis)
         st = self.driver.read()
         q = np.array(st.q)
+        if st.fault and enabled:  # a link or the robot forbids motion: stop commanding at once
+            with self._lock:
+                self._enabled = False
+                self._drop_path_locked("stopped")
+                self._goal = None
+            enabled = False
+        self._fault = st.fault
+        if self._was_enabled and not enabled:
+            self.driver.hold()  # the arm's servo stops where it is, the cable halts
+            self._q_cmd = None
+        self._was_enabled = enabled
         res = None
         target = self._ref.copy()
         if not enabled:
-            mode = Mode.ESTOP if estop else Mode.DISABLED
+            mode = Mode.ESTOP if estop else (Mode.FAULT if st.fault else Mode.DISABLED)
             self._ref = self.robot.evaluate(q).p_tip.copy()
             target = self._ref.copy() if goal is None else goal
         else:
@@ -515,6 +574,7 @@ class ControlService:
                 if path is not None:
                     path.s_m, path.reached_start = path_state
                 self.driver.command(res.q_next)
+                self._q_cmd = np.array(res.q_next)
                 st = self.driver.read()
                 q = np.array(st.q)
                 if path_done:
@@ -525,10 +585,13 @@ class ControlService:
             else:
                 self._held += 1
                 mode = Mode.HOLD
+                if self._q_cmd is not None:  # hold still: the same target again, never a jump
+                    self.driver.command(self._q_cmd)
             if mode is Mode.TRACKING and goal is not None and float(np.linalg.norm(goal - self._ref)) < 1e-12:
                 mode = Mode.IDLE
         model_tip = self.robot.evaluate(q).p_tip
         status = "none" if res is None else res.status.value
+        self._links = (st.arm.link.value, st.cable.link.value)
         snap = self._make_snapshot(
             st.q,
             st.tip_m,
@@ -620,7 +683,11 @@ class ControlService:
             tip_speed_m_s=self._settings.tip_speed_max_m_s,
             held_steps=self._held,
             path_id=0 if path is None else path.id,
+            arm_link=self._links[0],
+            cable_link=self._links[1],
+            fault=self._fault,
             wall_s=time.time(),
+            hardware=self.hardware,
         )
 
     def start(self, fifo_priority: int | None = None) -> None:

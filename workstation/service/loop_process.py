@@ -373,9 +373,10 @@ def _child_main(conn: Connection, buf: Any, params: dict[str, Any], fifo_priorit
         svc.stop()
 
 
-#: Requests that compute for milliseconds to seconds (docking IK, building a controller): served at
+#: Requests that compute or wait for milliseconds to seconds (docking IK, building a controller,
+#: reconnecting a lost link on reset): served at
 #: normal priority so they cannot starve other programs.
-_HEAVY = frozenset({"redock", "update_settings"})
+_HEAVY = frozenset({"redock", "update_settings", "reset_estop"})
 
 
 def _set_fifo(priority: int | None) -> None:

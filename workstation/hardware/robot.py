@@ -1,0 +1,167 @@
+"""The robot as the control loop sees it: one arm driver + one cable driver, combined.
+
+``read()`` joins the two latest states into ``q`` (6 joints [rad] + cable [m]) and says whether
+both links are usable; ``command(q)`` splits ``q`` between them. The tip position is *estimated*
+with the physical snake model (``SnakePlant``) at the measured ``q``, placed by the UR5 DH model —
+in simulation that is the plant itself; on hardware there is no tip sensor, so the same estimate
+is shown (and labelled so in the docs).
+
+``motion_refusal`` gives the operator-facing reason motion must not be enabled (or None); the
+service asks it on ``enable`` and every period while enabled, and stops at once when it is not
+None (a lost link, a protective stop, a drive fault, a stale measurement).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from workstation.hardware.base import ArmDriver, ArmState, CableDriver, CableState, FloatArray, LinkState
+from workstation.kinematics.coupled import CoupledRobot
+from workstation.kinematics.snake_physics import SnakePlant
+
+_USABLE = (LinkState.READY, LinkState.MOVING)
+
+
+@dataclass(frozen=True, slots=True)
+class RobotState:
+    """Both devices' latest measurements, combined.
+
+    Attributes:
+        q: 6 joints [rad] + cable [m]. Shape (7,), read-only.
+        tip_m: estimated tip (plant model at ``q``) in the world [m]. Shape (3,), read-only.
+        arm: the arm's own state.
+        cable: the cable drive's own state.
+        fault: why the robot cannot move now ("" when both links are usable).
+    """
+
+    q: FloatArray
+    tip_m: FloatArray
+    arm: ArmState
+    cable: CableState
+    fault: str
+
+
+def _frozen(a: FloatArray) -> FloatArray:
+    out = np.array(a, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+def link_fault(arm: ArmState, cable: CableState, max_age_s: float | None = None) -> str:
+    """Why the links forbid motion now, or "" (pure; the service shows this text)."""
+    reasons = []
+    if arm.link not in _USABLE:
+        reasons.append(f"arm link {arm.link.value}" + (f": {arm.fault}" if arm.fault else ""))
+    elif arm.safety_mode not in ("normal", "reduced"):
+        reasons.append(f"arm safety mode {arm.safety_mode}")
+    elif arm.robot_mode not in ("running", "sim"):
+        reasons.append(f"arm robot mode {arm.robot_mode}")
+    if cable.link not in _USABLE:
+        reasons.append(f"cable link {cable.link.value}" + (f": {cable.fault}" if cable.fault else ""))
+    if max_age_s is not None and not reasons:
+        if arm.age_s() > max_age_s:
+            reasons.append(f"arm state is {arm.age_s() * 1e3:.0f} ms old")
+        if cable.age_s() > max_age_s:
+            reasons.append(f"cable state is {cable.age_s() * 1e3:.0f} ms old")
+    return "; ".join(reasons)
+
+
+class Robot:
+    """Arm + cable drivers behind one ``read`` / ``command``.
+
+    Args:
+        arm, cable: the drivers (simulated or network).
+        kinematics: the coupled model (places the plant's tip; checks docking).
+        plant: the physical snake model for the tip estimate (a new one if None).
+        q_tolerance_rad: largest joint difference between the arm's ``actual_q`` and the last
+            commanded/expected ``q`` that still allows enabling [rad].
+        kind: "sim" or "hardware" (shown to the operator).
+    """
+
+    def __init__(
+        self,
+        arm: ArmDriver,
+        cable: CableDriver,
+        kinematics: CoupledRobot,
+        plant: SnakePlant | None = None,
+        q_tolerance_rad: float = 0.01,
+        kind: str = "sim",
+    ) -> None:
+        self.arm = arm
+        self.cable = cable
+        self.kinematics = kinematics
+        self.plant = plant or SnakePlant()
+        self.q_tolerance_rad = q_tolerance_rad
+        self.kind = kind
+        self.commands = 0
+
+    def connect(self) -> None:
+        """Connect both drivers (blocking; failures leave the link in FAULT with the reason)."""
+        self.arm.connect()
+        self.cable.connect()
+
+    def read(self, max_age_s: float | None = None) -> RobotState:
+        """The latest combined state (never blocks beyond the drivers' short locks)."""
+        a = self.arm.state()
+        c = self.cable.state()
+        q = np.concatenate([a.q_rad, [c.position_m]])
+        T = self.kinematics.T_world_snakebase(q)
+        tip = T[:3, :3] @ self.plant.tip(float(q[6])) + T[:3, 3]
+        return RobotState(_frozen(q), _frozen(tip), a, c, link_fault(a, c, max_age_s))
+
+    def command(self, q: FloatArray) -> None:
+        """Send ``q`` (shape (7,)): joints to the arm, the cable to its drive."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (7,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"command must be 7 finite numbers, got {q}")
+        self.commands += 1
+        self.arm.command(q[:6])
+        self.cable.command(float(q[6]))
+
+    def place(self, q: FloatArray) -> None:
+        """Simulation only: put the simulated arm and cable at ``q`` (re-docking)."""
+        move_arm = getattr(self.arm, "move_to", None)
+        move_cable = getattr(self.cable, "move_to", None)
+        if self.kind != "sim" or move_arm is None or move_cable is None:
+            raise RuntimeError("only a simulated robot can be placed")
+        move_arm(np.asarray(q, dtype=float)[:6])
+        move_cable(float(q[6]))
+
+    def hold(self) -> None:
+        """Stop both devices where they are (the arm's servo stops; the cable halts)."""
+        self.arm.hold()
+        self.cable.hold()
+
+    def reset(self) -> None:
+        """Try to clear faults on both (may block: reconnects). Never on the loop thread."""
+        if self.arm.state().link not in _USABLE or self.arm.state().safety_mode not in ("normal", "reduced"):
+            self.arm.reset()
+        if self.cable.state().link not in _USABLE:
+            self.cable.reset()
+
+    def close(self) -> None:
+        self.hold()
+        self.arm.close()
+        self.cable.close()
+
+    def motion_refusal(self, q_expected: FloatArray | None = None) -> str | None:
+        """Why motion must not be enabled now, or None.
+
+        Args:
+            q_expected: the configuration the model believes in, shape (7,); if given, the arm's
+                measured joints must agree within ``q_tolerance_rad``.
+        """
+        st = self.read()
+        if st.fault:
+            return st.fault
+        if q_expected is not None:
+            dq = np.abs(np.asarray(st.q[:6]) - np.asarray(q_expected)[:6])
+            j = int(np.argmax(dq))
+            if dq[j] > self.q_tolerance_rad:
+                return (
+                    f"the arm's joint {j + 1} is {np.degrees(dq[j]):.2f}° from the model "
+                    f"(tolerance {np.degrees(self.q_tolerance_rad):.2f}°)"
+                )
+        return None
