@@ -25,6 +25,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=5.0,
         help="a REST client holding control loses it after this long without a request [s] (default 5)",
     )
+    srv.add_argument(
+        "--hardware",
+        metavar="CONFIG.toml",
+        default=None,
+        help="drive the real UR5 and cable motor (or their peers) with this config instead of the simulation",
+    )
     sim = sub.add_parser("simulate", help="run a scenario headless against the simulated plant snake")
     sim.add_argument(
         "scenario",
@@ -66,7 +72,9 @@ def _dispatch(args: argparse.Namespace) -> int:
         from workstation.service.serve import main_serve
 
         api_port = args.api_port if args.api_port > 0 else None
-        return main_serve(args.host, args.port, args.rate, args.api_host, api_port, args.lease_timeout)
+        return main_serve(
+            args.host, args.port, args.rate, args.api_host, api_port, args.lease_timeout, args.hardware
+        )
     if args.command == "simulate":
         from workstation.headless.simulate import main_simulate
 

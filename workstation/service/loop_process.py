@@ -38,6 +38,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from workstation.control.controller import ControllerSettings
+from workstation.hardware.config import HardwareConfig
+from workstation.hardware.robot import Robot
 from workstation.kinematics.coupled import CoupledRobot
 from workstation.kinematics.snake import load_default
 from workstation.scene.anatomy import DEFAULT_ANATOMY, Anatomy
@@ -83,6 +85,9 @@ class ControlProcess:
         start_timeout_s: how long ``start`` waits for the child to be ready [s].
         call_timeout_s: how long a request waits for its answer [s] (re-docking to a new hole
             runs the docking IK: seconds).
+        hardware: drive the real robot with these settings (``hardware.config``); the child
+            builds and connects the drivers (ur_rtde's constructors block with the GIL held, so
+            never in the workstation process). None: simulation.
     """
 
     def __init__(
@@ -96,6 +101,7 @@ class ControlProcess:
         fifo_priority: int | None = 40,
         start_timeout_s: float = 60.0,
         call_timeout_s: float = 30.0,
+        hardware: HardwareConfig | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):
             raise ServiceError(f"rate must be in [1, 1000] Hz, got {rate_hz}")
@@ -114,6 +120,7 @@ class ControlProcess:
             "settings": self._settings,
             "q0": None if q0 is None else [float(v) for v in q0],
         }
+        self.hardware = hardware
         self.fifo_priority = fifo_priority
         self.start_timeout_s = start_timeout_s
         self.call_timeout_s = call_timeout_s
@@ -146,7 +153,7 @@ class ControlProcess:
         parent, child = self._ctx.Pipe(duplex=True)
         proc = self._ctx.Process(
             target=_child_main,
-            args=(child, self._buf, self._params, self.fifo_priority, os.getpid()),
+            args=(child, self._buf, self._params, self.fifo_priority, os.getpid(), self.hardware),
             name="control-loop",
             daemon=True,
         )
@@ -371,6 +378,23 @@ def _child_main(conn: Connection, buf: Any, params: dict[str, Any], fifo_priorit
         while svc.snapshot().seq == seq and time.monotonic() < deadline and svc.running:
             time.sleep(svc.period_s)
         svc.stop()
+        svc.driver.close()  # hold, then release the links (servoStop + stopScript; the drive halts)
+
+
+def _hardware_robot(cfg: HardwareConfig) -> Robot:
+    """The UR5 over ur_rtde and the cable over CANopen, connected (a failed link shows as FAULT)."""
+    from workstation.hardware.cable_canopen import CanopenCable
+    from workstation.hardware.ur_arm import UrRtdeArm
+
+    robot = Robot(
+        UrRtdeArm(cfg.arm),
+        CanopenCable(cfg.cable),
+        CoupledRobot(load_default()),
+        q_tolerance_rad=cfg.arm.q_tolerance_rad,
+        kind="hardware",
+    )
+    robot.connect()
+    return robot
 
 
 #: Requests that compute or wait for milliseconds to seconds (docking IK, building a controller,

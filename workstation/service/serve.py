@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from types import FrameType
 
 from workstation.api.server import ApiServer
+from workstation.hardware.config import ConfigError, HardwareConfig, load_hardware_config
 from workstation.service.control_service import ServiceError
 from workstation.service.loop_process import ControlProcess
 
@@ -69,15 +70,17 @@ def start_workstation(
     token: str | None = None,
     lease_timeout_s: float = 5.0,
     fifo_priority: int | None = 40,
+    hardware: HardwareConfig | None = None,
 ) -> Workstation:
     """Dock, start the loop, open the viser server and the scene, and the API if ``api_port`` is
     given (with ``token``, required then); returns when all run. ``fifo_priority``: SCHED_FIFO
-    priority asked for the loop (None: normal scheduling)."""
+    priority asked for the loop (None: normal scheduling). ``hardware``: drive the real robot
+    (or the peers) with these settings instead of the simulation."""
     import viser
 
     from workstation.scene.viewer import SceneViewer
 
-    service = ControlProcess(rate_hz=rate_hz, fifo_priority=fifo_priority)
+    service = ControlProcess(rate_hz=rate_hz, fifo_priority=fifo_priority, hardware=hardware)
     service.launch()  # the child docks while this process opens the scene server
     try:
         server = viser.ViserServer(host=host, port=port, label="SDM workstation", verbose=False)
@@ -113,11 +116,19 @@ def main_serve(
     api_host: str = "127.0.0.1",
     api_port: int | None = 8000,
     lease_timeout_s: float = 5.0,
+    hardware_config: str | None = None,
 ) -> int:
     """CLI entry: run until SIGINT/SIGTERM; exit 0 after a clean shutdown (``api_port`` None: no API)."""
     from workstation.api.auth import TokenError, load_or_create_token
 
     t0 = time.perf_counter()
+    hardware = None
+    if hardware_config is not None:
+        try:
+            hardware = load_hardware_config(hardware_config, rate_hz)
+        except ConfigError as exc:
+            print(f"error: hardware config {exc}", file=sys.stderr)
+            return 2
     priority = raise_priority()
     token = None
     if api_port is not None:
@@ -133,7 +144,14 @@ def main_serve(
             print(f"API token: from {'$WORKSTATION_TOKEN' if src.origin == 'env' else src.path}", flush=True)
     try:
         ws = start_workstation(
-            host, port, rate_hz, api_host=api_host, api_port=api_port, token=token, lease_timeout_s=lease_timeout_s
+            host,
+            port,
+            rate_hz,
+            api_host=api_host,
+            api_port=api_port,
+            token=token,
+            lease_timeout_s=lease_timeout_s,
+            hardware=hardware,
         )
     except OSError as exc:
         where = f"{host}:{port}" if api_port is None else f"{host}:{port} / {api_host}:{api_port}"
@@ -144,7 +162,8 @@ def main_serve(
         return 2
     print(
         f"SDM workstation ready in {time.perf_counter() - t0:.1f} s: open http://{host}:{ws.port} "
-        f"(control loop {rate_hz:g} Hz in its own process, {ws.service.scheduling}; scene and API {priority}; "
+        f"({'HARDWARE: ' + hardware.arm.host if hardware else 'simulated robot'}; "
+        f"control loop {rate_hz:g} Hz in its own process, {ws.service.scheduling}; scene and API {priority}; "
         "Ctrl-C to quit)",
         flush=True,
     )
