@@ -73,10 +73,12 @@ def _dispatch(args: argparse.Namespace) -> int:
         return main_simulate(args.scenario, args.out, args.allow_lag)
     if args.command == "peers":
         if args.which == "ur":
-            from workstation.peers.ur_peer import main as peer_main
-        else:
-            from workstation.peers.cable_peer import main as peer_main
-        return peer_main(list(args.peer_args))
+            from workstation.peers.ur_peer import main as ur_peer_main
+
+            return ur_peer_main(list(args.peer_args))
+        from workstation.peers.cable_peer import main as cable_peer_main
+
+        return cable_peer_main(list(args.peer_args))
     if args.command == "calibrate":
         from workstation.kinematics.calibration import calibrate_main
 
