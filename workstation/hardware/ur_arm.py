@@ -1,0 +1,558 @@
+"""The UR5 arm over RTDE with ur_rtde 1.6.5 (pinned: the control script's register protocol is internal to it).
+
+``UrRtdeArm`` implements ``ArmDriver``: ``RTDEReceiveInterface`` for the measured state,
+``RTDEControlInterface`` for servoJ streaming, and a ``DashboardClient`` for the version check and
+for unlocking a protective stop. Frames and units: joint space only, ``q`` [rad], shape (6,), in
+the UR's own joint order and zero (base, shoulder, elbow, wrist 1–3).
+
+Construct it in the control process (or a dedicated driver process), never on a thread that
+serves the UI: ur_rtde's constructors and its blocking calls (``connect``, ``reset``, ``hold``,
+``close``) hold the Python GIL while they wait on the network.
+
+Flags passed to ``RTDEControlInterface`` (ur_rtde 1.6.5): ``FLAG_UPLOAD_SCRIPT`` — ur_rtde
+uploads its own control script to port 30003 and waits (≤ 5 s) until it runs, so ``connect()``
+leaves a usable link; ``FLAG_NO_EXT_FT`` — leave out the external force/torque input recipe (we
+do not use it, and claiming ``external_force_torque`` would fail with ``IN_USE`` when another RTDE
+client, e.g. a sensor URCap, owns it). Deliberately *not* set: ``FLAG_DISABLE_REMOTE_CONTROL_CHECK``
+(on e-Series ≥ 5.6 the constructor then refuses a robot whose pendant is in local mode — we want
+that refusal), ``FLAG_NO_WAIT``, ``FLAG_USE_EXT_UR_CAP``, ``FLAG_CUSTOM_SCRIPT``,
+``FLAG_UPPER_RANGE_REGISTERS`` (registers 0–23 are used), ``FLAG_VERBOSE``.
+
+Link health (``state()``): FAULT when either interface reports a lost connection (a closed TCP
+connection shows within about one period), or when no new RTDE package has arrived for
+``stale_periods`` control periods. The arrival time of the latest package is estimated from the
+controller's ``timestamp`` [s] plus the smallest observed offset ``monotonic() − timestamp``
+(allowed to grow by ``OFFSET_DRIFT`` s/s for clock drift), so it does not depend on how often
+``state()`` is polled. ``stamp_s`` of the returned state is that estimate.
+
+Measured against the peer (``workstation peers ur``): ``servoJ`` + ``kickWatchdog`` cost ~15–30 µs
+median; after the peer dies, ``isConnected()`` turns False within one period, while ur_rtde's
+``servoJ`` would try to reconnect inside the call (blocking, holding the GIL) and afterwards
+returns True on a dead link — so ``command()`` checks ``isConnected()`` first and never trusts
+``servoJ``'s return value alone.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from workstation.hardware.base import ArmState, FloatArray, LinkState
+
+RTDE_PORT = 30004
+DASHBOARD_PORT = 29999
+SCRIPT_PORT = 30003
+
+OFFSET_DRIFT = 1e-4
+"""How fast the estimated clock offset may grow [s/s] (covers 100 ppm of controller clock drift)."""
+
+ROBOT_MODES = {
+    -1: "no_controller",
+    0: "disconnected",
+    1: "confirm_safety",
+    2: "booting",
+    3: "power_off",
+    4: "power_on",
+    5: "idle",
+    6: "backdrive",
+    7: "running",
+    8: "updating_firmware",
+}
+"""RTDE ``robot_mode`` codes → names."""
+
+SAFETY_MODES = {
+    1: "normal",
+    2: "reduced",
+    3: "protective_stop",
+    4: "recovery",
+    5: "safeguard_stop",
+    6: "system_emergency_stop",
+    7: "robot_emergency_stop",
+    8: "violation",
+    9: "fault",
+    10: "validate_joint_id",
+    11: "undefined_safety_mode",
+    12: "automatic_mode_safeguard_stop",
+    13: "system_three_position_enabling_stop",
+}
+"""RTDE ``safety_mode`` codes → names."""
+
+RUNTIME_STATES = {0: "stopping", 1: "stopped", 2: "playing", 3: "pausing", 4: "paused", 5: "resuming"}
+"""RTDE ``runtime_state`` codes → names."""
+
+RECEIVE_VARIABLES = ["timestamp", "actual_q", "robot_mode", "safety_mode", "runtime_state"]
+"""The fields the receive interface asks for (a short recipe: less to parse at 500 Hz)."""
+
+
+def robot_mode_name(code: int) -> str:
+    """Name of an RTDE ``robot_mode`` code (``"unknown_N"`` if not listed)."""
+    return ROBOT_MODES.get(int(code), f"unknown_{int(code)}")
+
+
+def safety_mode_name(code: int) -> str:
+    """Name of an RTDE ``safety_mode`` code (``"unknown_N"`` if not listed)."""
+    return SAFETY_MODES.get(int(code), f"unknown_{int(code)}")
+
+
+@dataclass(frozen=True, slots=True)
+class UrArmConfig:
+    """Settings of the ur_rtde arm driver.
+
+    Attributes:
+        host: the controller's address (IPv4 or name).
+        rate_hz: control rate [Hz]: 125 (CB3) or 500 (e-Series only). ``dt`` of servoJ = 1 / rate.
+        lookahead_time_s: servoJ lookahead time [s], in [0.03, 0.2] (smooths the trajectory; adds lag).
+        gain: servoJ proportional gain, in [100, 2000].
+        watchdog_min_hz: the robot-side RTDE watchdog's minimum input rate [Hz]: the controller stops
+            the control script (and so the arm) when no input arrives for 1 / watchdog_min_hz [s].
+            In (0, rate_hz]. While the link is READY (not streaming) the driver's keep-alive thread
+            kicks it every two periods; while MOVING only ``command()`` does, so a stalled loop
+            trips it.
+        stale_periods: FAULT when no RTDE package arrived for this many control periods (≥ 1).
+        connect_timeout_s: bound on the reachability probe and the dashboard connect [s] (> 0).
+        q_tolerance_rad: the largest |actual_q − model q| per joint that still allows enabling
+            motion, and the largest jump of the first servoJ target from actual_q [rad] (> 0).
+    """
+
+    host: str
+    rate_hz: float = 500.0
+    lookahead_time_s: float = 0.1
+    gain: float = 300.0
+    watchdog_min_hz: float = 10.0
+    stale_periods: int = 2
+    connect_timeout_s: float = 5.0
+    q_tolerance_rad: float = 0.01
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.host, str) or not self.host.strip():
+            raise ValueError(f"host must be a non-empty address, got {self.host!r}")
+        if self.rate_hz not in (125, 500):
+            raise ValueError(f"rate_hz must be 125 (CB3) or 500 (e-Series), got {self.rate_hz!r}")
+        if not (0.03 <= self.lookahead_time_s <= 0.2):
+            raise ValueError(f"lookahead_time_s must be in [0.03, 0.2] s, got {self.lookahead_time_s!r}")
+        if not (100 <= self.gain <= 2000):
+            raise ValueError(f"gain must be in [100, 2000], got {self.gain!r}")
+        if not (0 < self.watchdog_min_hz <= self.rate_hz):
+            raise ValueError(f"watchdog_min_hz must be in (0, rate_hz={self.rate_hz}] Hz, got {self.watchdog_min_hz!r}")
+        if isinstance(self.stale_periods, bool) or not isinstance(self.stale_periods, int) or self.stale_periods < 1:
+            raise ValueError(f"stale_periods must be an integer ≥ 1, got {self.stale_periods!r}")
+        if not (math.isfinite(self.connect_timeout_s) and self.connect_timeout_s > 0):
+            raise ValueError(f"connect_timeout_s must be a positive number of seconds, got {self.connect_timeout_s!r}")
+        if not (math.isfinite(self.q_tolerance_rad) and self.q_tolerance_rad > 0):
+            raise ValueError(f"q_tolerance_rad must be a positive angle [rad], got {self.q_tolerance_rad!r}")
+
+    @property
+    def period_s(self) -> float:
+        """Control period = servoJ ``dt`` [s]."""
+        return 1.0 / self.rate_hz
+
+
+def enable_refusal(state: ArmState, q_model_rad: FloatArray, tol: float) -> str | None:
+    """The operator-facing reason motion must not be enabled, or None if the arm may be enabled.
+
+    Args:
+        state: the latest arm state.
+        q_model_rad: the joint angles the controller's model holds [rad]. Shape (6,).
+        tol: the largest allowed |actual_q − q_model| per joint [rad].
+    """
+    if state.link in (LinkState.DISCONNECTED, LinkState.CONNECTING):
+        return f"arm not connected ({state.link.value})"
+    if state.link == LinkState.FAULT:
+        return f"arm fault: {state.fault or 'unknown'}"
+    if state.robot_mode != "running":
+        return f"robot not running (robot mode {state.robot_mode})"
+    if state.safety_mode != "normal":
+        return f"robot safety mode is {state.safety_mode.replace('_', ' ')}, not normal"
+    q_model = np.asarray(q_model_rad, dtype=float)
+    q = np.asarray(state.q_rad, dtype=float)
+    if q_model.shape != (6,) or q.shape != (6,):
+        return f"joint vectors must have shape (6,), got model {q_model.shape}, actual {q.shape}"
+    if not np.all(np.isfinite(q_model)) or not np.all(np.isfinite(q)):
+        return "joint angles are not finite"
+    err = np.abs(q - q_model)
+    j = int(np.argmax(err))
+    if err[j] > tol:
+        return f"actual joint angles differ from the model by {err[j]:.4f} rad at joint {j} (tolerance {tol:.4f} rad)"
+    return None
+
+
+def _probe(host: str, port: int, timeout_s: float) -> str | None:
+    """None if a TCP connection to host:port opens within timeout_s, else why not."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return None
+    except OSError as exc:
+        return f"cannot reach {host}:{port} ({exc})"
+
+
+def _major_version(polyscope: str) -> int | None:
+    """Major software version from a dashboard ``PolyscopeVersion`` reply ("URSoftware 5.11.0…")."""
+    for word in polyscope.split():
+        head = word.split(".")[0]
+        if "." in word and head.isdigit():
+            return int(head)
+    return None
+
+
+class UrRtdeArm:
+    """``ArmDriver`` for a UR arm through ur_rtde (see the module docstring for flags and health rules).
+
+    Args:
+        config: the driver settings (validated).
+        rtde_control_module, rtde_receive_module, dashboard_module: the ur_rtde modules (injectable
+            for tests; imported on first connect by default).
+    """
+
+    def __init__(
+        self,
+        config: UrArmConfig,
+        rtde_control_module: Any = None,
+        rtde_receive_module: Any = None,
+        dashboard_module: Any = None,
+    ) -> None:
+        self.config = config
+        self._mods = (rtde_control_module, rtde_receive_module, dashboard_module)
+        self._lock = threading.Lock()
+        self._rtde_c: Any = None
+        self._rtde_r: Any = None
+        self._dash: Any = None
+        self._link = LinkState.DISCONNECTED
+        self._fault = ""  # latched fault (lost link, refused command); cleared by reset()
+        self._link_lost = False  # the latched fault is a lost link: reset() reconnects
+        self._q = np.zeros(6)
+        self._q.flags.writeable = False
+        self._robot_mode = "disconnected"
+        self._safety_mode = "normal"
+        self._runtime = "stopped"
+        self._stamp_s = time.monotonic()
+        self._last_ts: float | None = None
+        self._offset_s: float | None = None
+        self._offset_at_s = 0.0
+        self._first_target = True
+        self._keepalive: threading.Thread | None = None
+        self._keepalive_stop = threading.Event()
+        self.commands_sent = 0
+        """servoJ commands handed to ur_rtde since construction."""
+        self.controller_version = ""
+        """The dashboard's ``PolyscopeVersion`` reply, once connected."""
+
+    # ---- connection -------------------------------------------------------------------------
+    def connect(self) -> None:
+        """Open the three connections, start ur_rtde's control script, set the watchdog. Blocks (≤ ~10 s).
+
+        Leaves the link READY, or FAULT with ``fault`` saying why. Never raises for network errors.
+        """
+        with self._lock:
+            self._link = LinkState.CONNECTING
+            self._fault = ""
+            self._link_lost = False
+        fault = self._open()
+        with self._lock:
+            if fault:
+                self._fault = fault
+                self._link = LinkState.FAULT
+            else:
+                self._link = LinkState.READY
+                self._first_target = True
+                why = self._refresh_locked(time.monotonic())
+                if why:
+                    self._set_fault(why)
+        if not fault:
+            self._start_keepalive()
+
+    def _start_keepalive(self) -> None:
+        self._keepalive_stop.clear()
+        if self._keepalive is None or not self._keepalive.is_alive():
+            self._keepalive = threading.Thread(target=self._keepalive_loop, name="ur-watchdog-keepalive", daemon=True)
+            self._keepalive.start()
+
+    def _keepalive_loop(self) -> None:
+        """Kick the robot-side watchdog every two periods while the link is READY (connected, idle)."""
+        interval = 2.0 * self.config.period_s
+        while not self._keepalive_stop.wait(interval):
+            with self._lock:
+                c = self._rtde_c
+                if self._link != LinkState.READY or c is None:
+                    continue
+                with contextlib.suppress(RuntimeError, OSError):
+                    if c.isConnected():
+                        c.kickWatchdog()
+
+    def _open(self) -> str:
+        """Create the interfaces; "" on success, else the reason (everything opened is closed again)."""
+        cfg = self.config
+        for port in (DASHBOARD_PORT, RTDE_PORT, SCRIPT_PORT):
+            why = _probe(cfg.host, port, cfg.connect_timeout_s)
+            if why:
+                return why
+        ctrl_mod, recv_mod, dash_mod = self._modules()
+        try:
+            dash = dash_mod.DashboardClient(cfg.host)
+            dash.connect(int(cfg.connect_timeout_s * 1000))
+            self._dash = dash
+            version = str(dash.polyscopeVersion())
+            self.controller_version = version
+            major = _major_version(version)
+            if major is None:
+                self._teardown()
+                return f"cannot read the controller version (dashboard said {version!r})"
+            if cfg.rate_hz == 500 and major < 5:
+                self._teardown()
+                return f"rate 500 Hz needs an e-Series controller (software ≥ 5); the controller runs {version}"
+            self._rtde_r = recv_mod.RTDEReceiveInterface(cfg.host, float(cfg.rate_hz), RECEIVE_VARIABLES)
+            flags = ctrl_mod.RTDEControlInterface.FLAG_UPLOAD_SCRIPT | ctrl_mod.RTDEControlInterface.FLAG_NO_EXT_FT
+            self._rtde_c = ctrl_mod.RTDEControlInterface(cfg.host, float(cfg.rate_hz), flags)
+            if not self._rtde_c.setWatchdog(float(cfg.watchdog_min_hz)):
+                self._teardown()
+                return "the robot refused setWatchdog (control script not running?)"
+        except (RuntimeError, OSError, ValueError) as exc:
+            self._teardown()
+            return f"connect failed: {exc}"
+        with self._lock:
+            self._last_ts = None
+            self._offset_s = None
+        return ""
+
+    def _modules(self) -> tuple[Any, Any, Any]:
+        ctrl, recv, dash = self._mods
+        if ctrl is None:
+            import rtde_control
+
+            ctrl = rtde_control
+        if recv is None:
+            import rtde_receive
+
+            recv = rtde_receive
+        if dash is None:
+            import dashboard_client
+
+            dash = dashboard_client
+        return ctrl, recv, dash
+
+    def _teardown(self) -> None:
+        """Disconnect whatever is open, swallowing errors. Blocks ~1 s.
+
+        The two RTDE interfaces are only dropped: their destructors disconnect (each sleeps
+        ~0.5 s, GIL held); an explicit ``disconnect()`` first would pay that twice.
+        """
+        self._keepalive_stop.set()
+        if self._keepalive is not None and self._keepalive is not threading.current_thread():
+            self._keepalive.join(timeout=1.0)
+        self._keepalive = None
+        if self._dash is not None:
+            with contextlib.suppress(RuntimeError, OSError):
+                self._dash.disconnect()
+        self._dash = None
+        self._rtde_c = None  # destructor: disconnect
+        self._rtde_r = None
+
+    # ---- state ------------------------------------------------------------------------------
+    def state(self) -> ArmState:
+        """The latest measured state (short lock; a few ur_rtde getter calls, each µs)."""
+        with self._lock:
+            now = time.monotonic()
+            if self._rtde_r is not None and self._link != LinkState.CONNECTING:
+                why = self._refresh_locked(now)
+                if why and self._link in (LinkState.READY, LinkState.MOVING):
+                    self._set_fault(why, link_lost=why.startswith(("link", "no data", "reading")))
+            return ArmState(
+                q_rad=self._q,
+                stamp_s=self._stamp_s,
+                link=self._link,
+                fault=self._fault,
+                robot_mode=self._robot_mode,
+                safety_mode=self._safety_mode,
+            )
+
+    def _refresh_locked(self, now: float) -> str:
+        """Read ur_rtde's latest values (lock held); the reason commanding cannot work, or ""."""
+        r, c = self._rtde_r, self._rtde_c
+        if r is None or c is None:
+            return "not connected"
+        try:
+            if not r.isConnected() or not c.isConnected():
+                return "link to the robot lost (connection closed)"
+            ts = float(r.getTimestamp())
+            if ts != self._last_ts:
+                self._last_ts = ts
+                sample = now - ts
+                if self._offset_s is None:
+                    self._offset_s = sample
+                else:
+                    self._offset_s = min(self._offset_s + OFFSET_DRIFT * (now - self._offset_at_s), sample)
+                self._offset_at_s = now
+                q = np.array(r.getActualQ(), dtype=float)
+                q.flags.writeable = False
+                if q.shape == (6,):
+                    self._q = q
+                self._robot_mode = robot_mode_name(r.getRobotMode())
+                self._safety_mode = safety_mode_name(r.getSafetyMode())
+                self._runtime = RUNTIME_STATES.get(int(r.getRuntimeState()), "unknown")
+            if self._offset_s is not None and self._last_ts is not None:
+                self._stamp_s = self._last_ts + self._offset_s
+            age = now - self._stamp_s
+            if age > self.config.stale_periods * self.config.period_s:
+                return f"no data from the robot for {age * 1e3:.1f} ms"
+        except (RuntimeError, OSError) as exc:
+            return f"reading the robot state failed: {exc}"
+        if self._safety_mode != "normal":
+            return f"robot safety mode: {self._safety_mode.replace('_', ' ')}"
+        if self._robot_mode != "running":
+            return f"robot not running (robot mode {self._robot_mode})"
+        if self._runtime != "playing":
+            return f"control script not running (runtime state {self._runtime}; robot watchdog or stop?)"
+        return ""
+
+    def _set_fault(self, why: str, link_lost: bool = False) -> None:
+        self._link_lost = self._link_lost or link_lost
+        if self._link != LinkState.FAULT:
+            self._fault = why
+            self._link = LinkState.FAULT
+
+    # ---- commands ---------------------------------------------------------------------------
+    def command(self, q_rad: FloatArray) -> None:
+        """servoJ(q, 0, 0, dt = period, lookahead, gain) + kickWatchdog; never raises, ~20–40 µs.
+
+        Refused (link FAULT, nothing sent) when ``q_rad`` is not 6 finite numbers, or when it is
+        the first target after connect / hold / reset and differs from ``actual_q`` by more than
+        ``q_tolerance_rad`` (seed the stream with ``actual_q``). Ignored while the link is not
+        READY or MOVING.
+
+        Args:
+            q_rad: joint target [rad], shape (6,), to be reached within one period.
+        """
+        with self._lock:
+            try:
+                q = np.asarray(q_rad, dtype=float)
+            except (TypeError, ValueError):
+                self._set_fault(f"refused command: not a numeric joint vector ({type(q_rad).__name__})")
+                return
+            if q.shape != (6,):
+                self._set_fault(f"refused command: joint target must have shape (6,), got {q.shape}")
+                return
+            if not np.all(np.isfinite(q)):
+                self._set_fault(f"refused command: joint target is not finite ({q.tolist()})")
+                return
+            if self._link not in (LinkState.READY, LinkState.MOVING):
+                return
+            c = self._rtde_c
+            try:
+                if c is None or not c.isConnected() or not self._rtde_r.isConnected():
+                    self._set_fault("link to the robot lost (connection closed)", link_lost=True)
+                    return
+                if self._first_target:
+                    err = np.abs(q - self._q)
+                    j = int(np.argmax(err))
+                    if err[j] > self.config.q_tolerance_rad:
+                        self._set_fault(
+                            f"refused command: first target differs from actual_q by {err[j]:.4f} rad at joint {j}"
+                            " (seed the stream with actual_q)"
+                        )
+                        return
+                ok = c.servoJ(
+                    q.tolist(), 0.0, 0.0, self.config.period_s, self.config.lookahead_time_s, self.config.gain
+                )
+                c.kickWatchdog()
+            except (RuntimeError, OSError, ValueError) as exc:
+                self._set_fault(f"servoJ failed: {exc}", link_lost=True)
+                return
+            if not ok:
+                self._set_fault("the robot refused servoJ (control script not running)")
+                return
+            self.commands_sent += 1
+            self._first_target = False
+            self._link = LinkState.MOVING
+
+    def hold(self) -> None:
+        """Stop streaming: servoStop (the arm decelerates and stays where it is). Blocks ~2 periods."""
+        with self._lock:
+            self._first_target = True
+            c = self._rtde_c
+            if c is None or self._link not in (LinkState.READY, LinkState.MOVING):
+                return
+            try:
+                if c.isConnected():
+                    c.servoStop()
+            except (RuntimeError, OSError) as exc:
+                self._set_fault(f"servoStop failed: {exc}")
+                return
+            self._link = LinkState.READY
+
+    def reset(self) -> None:
+        """Try to clear a fault. Blocks (up to a reconnect, ~1–10 s).
+
+        Lost link → close and connect again. Connected → unlock a protective stop (dashboard
+        ``unlock protective stop``; the real controller accepts it only 5 s after the stop), close
+        the safety popup, restart the control script if it is not running (ur_rtde
+        ``reuploadScript``), set the watchdog again. Leaves READY or FAULT with the reason.
+        """
+        with self._lock:
+            r, c, dash = self._rtde_r, self._rtde_c, self._dash
+            alive = not self._link_lost
+            try:
+                alive = alive and r is not None and c is not None and r.isConnected() and c.isConnected()
+            except (RuntimeError, OSError):
+                alive = False
+        if not alive:  # fresh interfaces: ur_rtde's own background reconnect is not relied on
+            # Drop our references first: ur_rtde's destructors disconnect (sleeping ~0.5 s with the
+            # GIL held); that must happen inside the teardown, not later when these locals go.
+            del r, c, dash
+            self._teardown()
+            self.connect()
+            return
+        fault = self._recover(r, c, dash)
+        self._start_keepalive()
+        with self._lock:
+            self._fault = ""
+            self._link = LinkState.READY
+            self._first_target = True
+            why = fault or self._refresh_locked(time.monotonic())
+            if why:
+                self._set_fault(why)
+
+    def _recover(self, r: Any, c: Any, dash: Any) -> str:
+        deadline = time.monotonic() + self.config.connect_timeout_s
+        try:
+            if safety_mode_name(r.getSafetyMode()) == "protective_stop":
+                try:
+                    dash.unlockProtectiveStop()
+                except RuntimeError as exc:
+                    return f"cannot unlock the protective stop yet ({exc})"
+                dash.closeSafetyPopup()
+                while safety_mode_name(r.getSafetyMode()) != "normal":
+                    if time.monotonic() > deadline:
+                        return "protective stop not cleared (the controller allows unlocking 5 s after the stop)"
+                    time.sleep(0.005)
+            if not c.isProgramRunning():
+                c.reuploadScript()
+                while not c.isProgramRunning():
+                    if time.monotonic() > deadline:
+                        return "the control script did not start again"
+                    time.sleep(0.005)
+            if not c.setWatchdog(float(self.config.watchdog_min_hz)):
+                return "the robot refused setWatchdog"
+        except (RuntimeError, OSError) as exc:
+            return f"reset failed: {exc}"
+        return ""
+
+    def close(self) -> None:
+        """servoStop + stopScript, then disconnect everything (safe in any state; blocks ~1.5 s)."""
+        with self._lock:
+            c = self._rtde_c
+            try:
+                if c is not None and c.isConnected():
+                    c.servoStop()
+                    c.stopScript()
+            except (RuntimeError, OSError):
+                pass
+        self._teardown()
+        with self._lock:
+            self._link = LinkState.DISCONNECTED
+            self._fault = ""
