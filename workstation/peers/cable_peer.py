@@ -1,0 +1,512 @@
+"""A protocol-level stand-in for the cable drive: a CiA 402 position drive on a python-can bus.
+
+For tests and demos without hardware. It is python-canopen's own ``LocalNode`` (a real SDO
+server, NMT slave with a heartbeat producer, EMCY producer, PDOs configured by the master over
+SDO) loading the same object dictionary as the driver (``workstation/hardware/cia402_cable.eds``),
+plus a small drive model on a tick thread:
+
+- the CiA 402 state machine, driven by controlword writes (SDO or RPDO);
+- profile position (a rising edge of controlword bit 4 latches ``0x607A``; "change set
+  immediately" is always honoured), cyclic synchronous position (``0x607A`` applies on arrival)
+  and homing methods 35/37 (the current position becomes the home offset ``0x607C``);
+- position following at a speed limit ``v = min(0x6081, 0x607F)`` [counts/s] (``0x607F`` alone
+  in cyclic synchronous mode), no acceleration ramp; the software position limits ``0x607D``
+  clamp every target;
+- the status TPDO sent on its event timer (``0x1800`` sub 5) and whenever the statusword changes.
+
+**Peer-only test hooks** (a real drive has none of these): :meth:`CablePeer.inject_fault`
+(FAULT with an error code in ``0x603F`` and an EMCY), :meth:`CablePeer.set_silent` (the node
+stops talking and listening, as if its cable were unplugged, keeping its state), and on the
+command line ``--fault-after S``, ``SIGUSR1`` (inject a fault) and ``SIGUSR2`` (toggle silence).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import canopen
+from canopen.objectdictionary import ODVariable
+
+from workstation.hardware import cia402 as c
+
+
+class _PeerNetwork(canopen.Network):
+    """A network that can go silent: no frames in or out (the test hook for an unplugged cable)."""
+
+    silent = False
+
+    def notify(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if not self.silent:
+            super().notify(can_id, data, timestamp)
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        if not self.silent:
+            super().send_message(can_id, data, remote)
+
+
+@dataclass(frozen=True, slots=True)
+class PeerStats:
+    """What the peer has seen, for tests.
+
+    Attributes:
+        targets_acted_on: number of targets the drive latched (profile position) or applied
+            (cyclic synchronous position) while OPERATION ENABLED.
+        min_target_counts / max_target_counts: extremes of those targets as received, before
+            the software limits clamp them [counts] (None before the first).
+        last_target_counts: the latest such target [counts] (None before the first).
+        max_speed_counts_s: the highest speed the model moved at [counts/s].
+    """
+
+    targets_acted_on: int
+    min_target_counts: int | None
+    max_target_counts: int | None
+    last_target_counts: int | None
+    max_speed_counts_s: float
+
+
+class CablePeer:
+    """A CiA 402 position drive on a python-can bus (see the module docstring).
+
+    Args:
+        interface: python-can interface ("virtual" in-process, "udp_multicast" across processes).
+        channel: the bus channel (a name for "virtual", a multicast group for "udp_multicast").
+        node_id: CANopen node id, 1..127.
+        port: UDP port for "udp_multicast" (None: python-can's default).
+        initial_position_counts: position actual at start [counts].
+        supports_csp: advertise cyclic synchronous position in ``0x6502`` (False: like an EPOS2,
+            profile position and homing only).
+        tick_s: model period [s].
+        homing_duration_s: how long a homing run takes [s].
+    """
+
+    def __init__(
+        self,
+        interface: str = "virtual",
+        channel: str = "cable",
+        node_id: int = 1,
+        *,
+        port: int | None = None,
+        initial_position_counts: int = 0,
+        supports_csp: bool = True,
+        tick_s: float = 0.001,
+        homing_duration_s: float = 0.05,
+    ) -> None:
+        if not 1 <= node_id <= 127:
+            raise ValueError(f"node_id must be in 1..127, got {node_id}")
+        self.interface = interface
+        self.channel = channel
+        self.node_id = node_id
+        self.port = port
+        self.tick_s = tick_s
+        self.homing_duration_s = homing_duration_s
+        self._supported = 0x21 | (0x80 if supports_csp else 0)
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._network: _PeerNetwork | None = None
+        self.node: canopen.LocalNode | None = None
+        # Drive model (guarded by _lock).
+        self._pos = float(initial_position_counts)
+        self._target = float(initial_position_counts)
+        self._state = "SWITCH ON DISABLED"
+        self._mode = 0
+        self._cw = 0
+        self._error_code = 0
+        self._halted = False
+        self._homing: float | None = None  # monotonic time the homing run ends
+        self._homing_status = 0  # statusword bits 10/12/13 in homing mode
+        self._setpoint_ack = False
+        self._speed = 0.0
+        self._pending_target = initial_position_counts
+        self._pdo_dirty = True
+        self._hooked_rpdos: set[int] = set()
+        self._n_targets = 0
+        self._min_target: int | None = None
+        self._max_target: int | None = None
+        self._last_target: int | None = None
+        self._max_speed = 0.0
+        self._last_sw_sent: int | None = None
+        self._next_tpdo = 0.0
+
+    # ----------------------------------------------------------------------------- lifecycle
+    def start(self) -> CablePeer:
+        """Join the bus, boot (boot-up message, PRE-OPERATIONAL, heartbeat) and start the model."""
+        network = _PeerNetwork()
+        network.NOTIFIER_CYCLE = 0.1  # prompt shutdown
+        kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
+        if self.port is not None:
+            kwargs["port"] = self.port
+        network.connect(**kwargs)
+        node = canopen.LocalNode(self.node_id, str(c.eds_path()))
+        modes_od = node.object_dictionary[c.SUPPORTED_DRIVE_MODES]
+        assert isinstance(modes_od, ODVariable)
+        node.data_store.setdefault(c.SUPPORTED_DRIVE_MODES, {})[0] = modes_od.encode_raw(self._supported)
+        node.add_read_callback(self._on_read)
+        node.add_write_callback(self._on_write)
+        network.add_node(node)
+        self._network, self.node = network, node
+        node.nmt.state = "INITIALISING"  # sends the boot-up message
+        node.nmt.state = "PRE-OPERATIONAL"  # starts the heartbeat producer (0x1017)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f"cable-peer-{self.node_id}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop the model and leave the bus (for the master: the drive is gone)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self.node is not None:
+            self.node.nmt.stop_heartbeat()
+        if self._network is not None:
+            self._network.silent = True
+            self._network.disconnect()
+            self._network = None
+
+    def __enter__(self) -> CablePeer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ peer-only test hooks
+    def inject_fault(self, code: int = 0x8611) -> None:
+        """Peer-only: go to FAULT with ``code`` in 0x603F (and 0x1001), and send an EMCY."""
+        with self._lock:
+            self._error_code = code
+            self._state = "FAULT"
+            self._target = self._pos
+            self._homing = None
+        if self.node is not None and self._network is not None:
+            with contextlib.suppress(Exception):  # a silent or closed bus: the statusword still says FAULT
+                self.node.emcy.send(code, 0x01)
+
+    def set_silent(self, silent: bool) -> None:
+        """Peer-only: stop (or resume) all bus traffic, keeping the drive's state (an unplugged cable)."""
+        if self._network is None or self.node is None:
+            return
+        self._network.silent = silent
+        if silent:
+            self.node.nmt.stop_heartbeat()
+        else:
+            self.node.nmt.start_heartbeat(int(self._get(c.PRODUCER_HEARTBEAT_MS)))
+
+    # -------------------------------------------------------------------------- inspection
+    @property
+    def position_counts(self) -> int:
+        """Position actual value (0x6064) [counts]."""
+        with self._lock:
+            return round(self._pos)
+
+    @property
+    def drive_state(self) -> str:
+        """The CiA 402 state name."""
+        with self._lock:
+            return self._state
+
+    @property
+    def mode(self) -> int:
+        """Mode of operation display (0x6061)."""
+        with self._lock:
+            return self._mode
+
+    def stats(self) -> PeerStats:
+        """A snapshot of what the peer has seen (see :class:`PeerStats`)."""
+        with self._lock:
+            return PeerStats(self._n_targets, self._min_target, self._max_target, self._last_target, self._max_speed)
+
+    # ---------------------------------------------------------------------------- internals
+    def _get(self, index: int, subindex: int = 0) -> int:
+        assert self.node is not None
+        obj = self.node.object_dictionary[index]
+        if not isinstance(obj, ODVariable):
+            obj = obj[subindex]
+        return int(obj.decode_raw(self.node.get_data(index, subindex)))
+
+    def _statusword_locked(self) -> int:
+        sw = c.STATE_MASKS[self._state][1] | c.SW_REMOTE
+        if self._state in ("READY TO SWITCH ON", "SWITCHED ON", "OPERATION ENABLED", "QUICK STOP ACTIVE"):
+            sw |= c.SW_VOLTAGE_ENABLED
+        if self._mode == c.MODE_HOMING:
+            sw |= self._homing_status
+        else:
+            if abs(self._pos - self._target) < 0.5 or self._halted:
+                sw |= c.SW_TARGET_REACHED
+            if self._mode == c.MODE_PROFILE_POSITION and self._setpoint_ack:
+                sw |= c.SW_SETPOINT_ACK
+        return sw
+
+    def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
+        with self._lock:
+            if index == c.STATUSWORD:
+                return self._statusword_locked()
+            if index == c.POSITION_ACTUAL:
+                return round(self._pos)
+            if index == c.MODES_OF_OPERATION_DISPLAY:
+                return self._mode
+            if index == c.ERROR_CODE:
+                return self._error_code
+            if index == c.ERROR_REGISTER:
+                return 0x01 if self._error_code else 0
+            if index == c.VELOCITY_ACTUAL:
+                return round(self._speed)
+        return None
+
+    def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        """SDO writes (called before the value is stored)."""
+        if 0x1400 <= index <= 0x1BFF:
+            self._pdo_dirty = True
+            return
+        value = int(od.decode_raw(data))
+        if index == c.MODES_OF_OPERATION and value != 0:
+            bit = c.MODE_SUPPORT_BIT.get(value, 0)
+            if not bit & self._supported:
+                raise canopen.SdoAbortedError(0x06090030)  # value range of parameter exceeded
+        self._apply(index, value)
+
+    def _on_rpdo(self, pdo_map: Any) -> None:
+        """An RPDO arrived: store its objects, then act on them (the controlword last)."""
+        assert self.node is not None
+        values = [(var.index, var.subindex, int(var.raw), var.od) for var in pdo_map]
+        for index, subindex, value, od in values:
+            self.node.data_store.setdefault(index, {})[subindex] = od.encode_raw(value)
+        for index, _sub, value, _od in sorted(values, key=lambda v: v[0] == c.CONTROLWORD):
+            self._apply(index, value)
+
+    def _apply(self, index: int, value: int) -> None:
+        with self._lock:
+            if index == c.CONTROLWORD:
+                self._on_controlword_locked(value)
+            elif index == c.TARGET_POSITION:
+                self._pending_target = value
+                if self._mode == c.MODE_CYCLIC_SYNC_POSITION and self._state == "OPERATION ENABLED":
+                    self._act_on_target_locked(value)
+            elif index == c.MODES_OF_OPERATION:
+                self._mode = value
+                self._setpoint_ack = False
+                self._homing_status = 0
+
+    def _act_on_target_locked(self, value: int, relative: bool = False) -> None:
+        self._n_targets += 1
+        self._last_target = value
+        self._min_target = value if self._min_target is None else min(self._min_target, value)
+        self._max_target = value if self._max_target is None else max(self._max_target, value)
+        goal = (self._target + value) if relative else float(value)
+        lo, hi = self._get(c.SOFTWARE_POSITION_LIMIT, 1), self._get(c.SOFTWARE_POSITION_LIMIT, 2)
+        if not self._halted:
+            self._target = min(max(goal, lo), hi)
+
+    def _on_controlword_locked(self, cw: int) -> None:
+        prev, self._cw = self._cw, cw
+        rising = cw & ~prev
+        state = self._state
+        if state == "FAULT":
+            if rising & c.CW_FAULT_RESET:
+                self._error_code = 0
+                self._state = "SWITCH ON DISABLED"
+            return
+        if cw & c.CW_FAULT_RESET:
+            return
+        if cw & 0x02 == 0:  # disable voltage
+            self._state = "SWITCH ON DISABLED"
+        elif cw & 0x06 == 0x02:  # quick stop
+            self._state = "QUICK STOP ACTIVE" if state == "OPERATION ENABLED" else "SWITCH ON DISABLED"
+            self._target = self._pos
+        elif cw & 0x0F in (0x06, 0x0E):  # shutdown
+            if state in ("SWITCH ON DISABLED", "SWITCHED ON", "OPERATION ENABLED"):
+                self._state = "READY TO SWITCH ON"
+        elif cw & 0x0F == 0x07:  # switch on / disable operation
+            if state in ("READY TO SWITCH ON", "OPERATION ENABLED"):
+                self._state = "SWITCHED ON"
+        elif cw & 0x0F == 0x0F and state in ("READY TO SWITCH ON", "SWITCHED ON", "QUICK STOP ACTIVE"):
+            self._state = "OPERATION ENABLED"
+            self._target = self._pos
+        if self._state != "OPERATION ENABLED":
+            self._target = self._pos
+            self._homing = None
+            return
+        self._halted = bool(cw & c.CW_HALT)
+        if self._halted:
+            self._target = self._pos
+        if self._mode == c.MODE_PROFILE_POSITION:
+            if rising & c.CW_NEW_SETPOINT and not self._halted:
+                self._act_on_target_locked(self._pending_target, relative=bool(cw & c.CW_RELATIVE))
+            self._setpoint_ack = bool(cw & c.CW_NEW_SETPOINT)
+        elif self._mode == c.MODE_HOMING and rising & c.CW_NEW_SETPOINT:
+            if self._get(c.HOMING_METHOD) in (35, 37):
+                self._homing = time.monotonic() + self.homing_duration_s
+                self._homing_status = 0
+            else:
+                self._homing_status = c.SW_FOLLOWING_ERROR  # homing error: method not modelled
+
+    def _reload_pdos(self) -> None:
+        assert self.node is not None
+        self.node.tpdo.read()
+        self.node.rpdo.read()
+        for pdo_map in self.node.rpdo.map.values():  # type: ignore[union-attr]
+            if id(pdo_map) not in self._hooked_rpdos:
+                pdo_map.add_callback(self._on_rpdo)
+                self._hooked_rpdos.add(id(pdo_map))
+
+    def _run(self) -> None:
+        last = time.monotonic()
+        next_tick = last
+        while not self._stop.is_set():
+            next_tick += self.tick_s
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_tick = time.monotonic()
+            now = time.monotonic()
+            dt, last = now - last, now
+            try:
+                self._tick(now, dt)
+            except Exception as exc:  # keep the drive alive; a test will see the effect
+                print(f"cable peer: tick error: {type(exc).__name__}: {exc}", file=sys.stderr)
+
+    def _tick(self, now: float, dt: float) -> None:
+        assert self.node is not None and self._network is not None
+        operational = self.node.nmt.state == "OPERATIONAL"
+        if self._pdo_dirty and operational:
+            self._pdo_dirty = False
+            self._reload_pdos()
+        with self._lock:
+            self._move_locked(now, dt)
+            sw = self._statusword_locked()
+        if not operational or self._network.silent:
+            self._last_sw_sent = None
+            return
+        for pdo_map in self.node.tpdo.map.values():  # type: ignore[union-attr]
+            if not pdo_map.enabled or pdo_map.trans_type is None or pdo_map.trans_type < 254:
+                continue
+            timer_s = (pdo_map.event_timer or 0) / 1000.0
+            due = timer_s > 0 and now >= self._next_tpdo
+            if due or sw != self._last_sw_sent:
+                if due:
+                    self._next_tpdo = max(self._next_tpdo + timer_s, now - timer_s)
+                self._send_tpdo(pdo_map)
+                self._last_sw_sent = sw
+
+    def _move_locked(self, now: float, dt: float) -> None:
+        if self._homing is not None and now >= self._homing:
+            self._homing = None
+            self._pos = self._target = float(self._get(c.HOME_OFFSET))
+            self._homing_status = c.SW_SETPOINT_ACK | c.SW_TARGET_REACHED
+        if self._state != "OPERATION ENABLED" or self._halted:
+            self._speed = 0.0
+            return
+        vmax = float(self._get(c.MAX_PROFILE_VELOCITY))
+        if self._mode == c.MODE_PROFILE_POSITION:
+            vp = float(self._get(c.PROFILE_VELOCITY))
+            vmax = min(vp, vmax) if vp > 0 else vmax
+        err = self._target - self._pos
+        step = min(abs(err), vmax * dt)
+        self._pos += math.copysign(step, err)
+        self._speed = step / dt if dt > 0 else 0.0
+        if step > 0 and dt > 0:
+            self._max_speed = max(self._max_speed, min(self._speed, vmax))
+
+    def _send_tpdo(self, pdo_map: Any) -> None:
+        for var in pdo_map:
+            value = self._on_read(var.index, var.subindex, var.od)
+            var.raw = value if value is not None else self._get(var.index, var.subindex)
+        pdo_map.transmit()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="workstation peers cable",
+        description=(
+            "Protocol-level stand-in for the cable motor's CiA 402 drive, for tests and demos without "
+            "hardware: python-canopen's LocalNode (SDO server, NMT + heartbeat, PDOs) with a simple drive "
+            "model (profile position, cyclic synchronous position, homing 35/37, a speed limit). "
+            "It is not a motor simulation and not a safety device."
+        ),
+    )
+    p.add_argument("--interface", default="udp_multicast", help="python-can interface (default udp_multicast)")
+    p.add_argument("--channel", default="239.74.163.2", help="bus channel; a multicast group for udp_multicast")
+    p.add_argument("--port", type=int, default=None, help="UDP port for udp_multicast (default python-can's 43113)")
+    p.add_argument("--node-id", type=int, default=1, help="CANopen node id 1..127 (default 1)")
+    p.add_argument("--initial-position", type=int, default=0, help="position actual at start [counts]")
+    p.add_argument("--no-csp", action="store_true", help="advertise no cyclic synchronous position (like an EPOS2)")
+    p.add_argument("--tick-ms", type=float, default=1.0, help="drive model period [ms] (default 1)")
+    p.add_argument("--fault-after", type=float, default=None, metavar="S", help="peer-only: fault S s after start")
+    p.add_argument("--fault-code", type=lambda s: int(s, 0), default=0x8611, help="error code of injected faults")
+    p.add_argument(
+        "--duration", type=float, default=None, metavar="S", help="exit after S s (default: run until killed)"
+    )
+    p.epilog = (
+        "Peer-only test hooks: SIGUSR1 injects a fault (--fault-code), SIGUSR2 toggles silence (the node stops "
+        "talking and listening, as if unplugged). SIGTERM/SIGINT exit and print a JSON summary line."
+    )
+    return p
+
+
+def main(argv: list[str]) -> int:
+    """``workstation peers cable ...``: run the peer until killed (or ``--duration``)."""
+    args = build_parser().parse_args(argv)
+    if not 1 <= args.node_id <= 127:
+        print(f"error: --node-id must be in 1..127, got {args.node_id}", file=sys.stderr)
+        return 2
+    peer = CablePeer(
+        args.interface,
+        args.channel,
+        args.node_id,
+        port=args.port,
+        initial_position_counts=args.initial_position,
+        supports_csp=not args.no_csp,
+        tick_s=args.tick_ms / 1000.0,
+    )
+    done = threading.Event()
+    silent = [False]
+
+    def _toggle_silence() -> None:
+        silent[0] = not silent[0]
+        peer.set_silent(silent[0])
+
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    signal.signal(signal.SIGINT, lambda *_: done.set())
+    signal.signal(signal.SIGUSR1, lambda *_: peer.inject_fault(args.fault_code))
+    signal.signal(signal.SIGUSR2, lambda *_: _toggle_silence())
+    try:
+        peer.start()
+    except Exception as exc:  # one line for the user
+        print(f"error: cannot join the bus ({type(exc).__name__}: {exc})", file=sys.stderr)
+        return 1
+    t0 = time.monotonic()
+    print(f"cable peer ready: node {args.node_id} on {args.interface} {args.channel}", flush=True)
+    fault_done = args.fault_after is None
+    try:
+        while not done.is_set():
+            elapsed = time.monotonic() - t0
+            if not fault_done and elapsed >= args.fault_after:
+                peer.inject_fault(args.fault_code)
+                fault_done = True
+            if args.duration is not None and elapsed >= args.duration:
+                break
+            done.wait(0.02)
+    finally:
+        peer.stop()
+        s = peer.stats()
+        summary = {
+            "position_counts": peer.position_counts,
+            "targets_acted_on": s.targets_acted_on,
+            "min_target_counts": s.min_target_counts,
+            "max_target_counts": s.max_target_counts,
+            "last_target_counts": s.last_target_counts,
+            "max_speed_counts_s": s.max_speed_counts_s,
+        }
+        print(json.dumps(summary), flush=True)
+    return 0
