@@ -494,6 +494,13 @@ class CanopenCable:
         rpdo.enabled = True
         rpdo.save()
         node.setup_pdos(upload=False)  # BaseNode402's TPDO cache and RPDO pointers
+        # Buses that echo our own frames (udp_multicast does) would feed RPDO1 back to its map;
+        # two echoes make python-canopen think it is sent periodically, and BaseNode402 then
+        # stops transmitting controlwords. We only send RPDOs: do not listen to them.
+        network = node.network
+        for rx_map in node.rpdo.map.values():  # type: ignore[union-attr]
+            if rx_map.cob_id is not None and rx_map.on_message in network.subscribers.get(rx_map.cob_id, []):
+                network.unsubscribe(rx_map.cob_id, rx_map.on_message)
         tpdo.add_callback(self._on_status)
         self._rpdo = rpdo
 

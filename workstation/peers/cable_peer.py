@@ -281,21 +281,30 @@ class CablePeer:
         values = [(var.index, var.subindex, int(var.raw), var.od) for var in pdo_map]
         for index, subindex, value, od in values:
             self.node.data_store.setdefault(index, {})[subindex] = od.encode_raw(value)
-        for index, _sub, value, _od in sorted(values, key=lambda v: v[0] == c.CONTROLWORD):
-            self._apply(index, value)
+        # The target first (a profile-position edge in the same frame latches it), then the
+        # controlword, then a cyclic synchronous target (so the frame's halt bit applies to it).
+        with self._lock:
+            for index, _sub, value, _od in sorted(values, key=lambda v: v[0] == c.CONTROLWORD):
+                self._apply(index, value, defer_csp=True)
+            if any(v[0] == c.TARGET_POSITION for v in values):
+                self._csp_target_locked()
 
-    def _apply(self, index: int, value: int) -> None:
+    def _apply(self, index: int, value: int, defer_csp: bool = False) -> None:
         with self._lock:
             if index == c.CONTROLWORD:
                 self._on_controlword_locked(value)
             elif index == c.TARGET_POSITION:
                 self._pending_target = value
-                if self._mode == c.MODE_CYCLIC_SYNC_POSITION and self._state == "OPERATION ENABLED":
-                    self._act_on_target_locked(value)
+                if not defer_csp:
+                    self._csp_target_locked()
             elif index == c.MODES_OF_OPERATION:
                 self._mode = value
                 self._setpoint_ack = False
                 self._homing_status = 0
+
+    def _csp_target_locked(self) -> None:
+        if self._mode == c.MODE_CYCLIC_SYNC_POSITION and self._state == "OPERATION ENABLED" and not self._halted:
+            self._act_on_target_locked(self._pending_target)
 
     def _act_on_target_locked(self, value: int, relative: bool = False) -> None:
         self._n_targets += 1
@@ -354,6 +363,11 @@ class CablePeer:
         assert self.node is not None
         self.node.tpdo.read()
         self.node.rpdo.read()
+        network = self.node.network
+        for tx_map in self.node.tpdo.map.values():  # type: ignore[union-attr]
+            # Our own TPDOs come back on buses that echo (udp_multicast): do not listen to them.
+            if tx_map.cob_id is not None and tx_map.on_message in network.subscribers.get(tx_map.cob_id, []):
+                network.unsubscribe(tx_map.cob_id, tx_map.on_message)
         for pdo_map in self.node.rpdo.map.values():  # type: ignore[union-attr]
             if id(pdo_map) not in self._hooked_rpdos:
                 pdo_map.add_callback(self._on_rpdo)

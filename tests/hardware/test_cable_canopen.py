@@ -1,0 +1,344 @@
+"""The CANopen cable driver against the CiA 402 peer on python-can's in-process ``virtual`` bus."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+from typing import TypeVar
+
+import pytest
+
+from workstation.hardware.base import LinkState
+from workstation.hardware.cable_canopen import CableConfig, CanopenCable
+from workstation.peers.cable_peer import CablePeer
+
+T = TypeVar("T")
+_channels = itertools.count()
+SPEED_M_S = 0.02  # fast moves keep the tests short
+
+
+def wait_until(pred: Callable[[], T], timeout_s: float, what: str) -> T:
+    """Poll ``pred`` until it returns something truthy; fail with ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = pred()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.005)
+
+
+def _cable_threads() -> list[str]:
+    return [t.name for t in threading.enumerate() if t.name.startswith(("cable-", "can.notifier"))]
+
+
+@pytest.fixture(autouse=True)
+def no_leaked_threads() -> Iterator[None]:
+    yield
+    wait_until(lambda: not _cable_threads(), 3.0, f"driver/peer threads to end: {_cable_threads()}")
+
+
+@pytest.fixture
+def channel() -> str:
+    return f"cable-test-{next(_channels)}-{time.monotonic_ns()}"
+
+
+@pytest.fixture
+def make_peer(channel: str) -> Iterator[Callable[..., CablePeer]]:
+    peers: list[CablePeer] = []
+
+    def make(**kw: object) -> CablePeer:
+        peer = CablePeer("virtual", channel, 5, **kw).start()  # type: ignore[arg-type]
+        peers.append(peer)
+        return peer
+
+    yield make
+    for p in peers:
+        p.stop()
+
+
+@pytest.fixture
+def make_driver(channel: str) -> Iterator[Callable[..., CanopenCable]]:
+    drivers: list[CanopenCable] = []
+
+    def make(**kw: object) -> CanopenCable:
+        settings: dict[str, object] = {"interface": "virtual", "channel": channel, "node_id": 5}
+        settings["max_speed_m_s"] = SPEED_M_S
+        settings["connect_timeout_s"] = 1.0
+        settings.update(kw)
+        drv = CanopenCable(CableConfig(**settings))  # type: ignore[arg-type]
+        drivers.append(drv)
+        drv.connect()
+        return drv
+
+    yield make
+    for d in drivers:
+        d.close()
+
+
+# ------------------------------------------------------------------------------------ config
+def test_counts_per_m_is_counts_times_quadrature_times_gear_over_lead() -> None:
+    assert CableConfig().counts_per_m == pytest.approx(512 * 4 * 24 / 0.001)
+    cfg = CableConfig(encoder_counts_per_rev=1000, quadrature=4, gear_ratio=10.0, lead_m_per_rev=0.002)
+    assert cfg.counts_per_m == pytest.approx(1000 * 4 * 10 / 0.002)
+    assert cfg.drive_velocity(0.001) == 20_000  # counts/s
+    rpm = CableConfig(encoder_counts_per_rev=1000, gear_ratio=10.0, lead_m_per_rev=0.002, velocity_unit="rpm")
+    assert rpm.drive_velocity(0.001) == 300  # 0.5 output rev/s × 10 × 60 s = motor rpm
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("interface", "can-over-carrier-pigeon"),
+        ("channel", ""),
+        ("node_id", 0),
+        ("node_id", 128),
+        ("encoder_counts_per_rev", 0),
+        ("quadrature", -4),
+        ("gear_ratio", 0.0),
+        ("lead_m_per_rev", -0.001),
+        ("lead_m_per_rev", math.nan),
+        ("max_position_m", 0.0),
+        ("max_speed_m_s", math.inf),
+        ("position_mode", "velocity"),
+        ("zero", "guess"),
+        ("homing_method", 300),
+        ("tpdo_event_timer_ms", 0),
+        ("status_timeout_s", 0.01),  # not above the 20 ms event timer
+        ("heartbeat_timeout_s", 0.05),  # not above the 100 ms heartbeat
+        ("velocity_unit", "furlongs"),
+        ("port", 70000),
+    ],
+)
+def test_bad_config_raises_value_error_naming_the_field(field: str, value: object) -> None:
+    with pytest.raises(ValueError, match=rf"CableConfig\.{field}\b"):
+        CableConfig(**{field: value})  # type: ignore[arg-type]
+
+
+def test_socketcand_needs_host_and_port() -> None:
+    with pytest.raises(ValueError, match=r"CableConfig\.host"):
+        CableConfig(interface="socketcand", channel="can0")
+    with pytest.raises(ValueError, match=r"CableConfig\.port"):
+        CableConfig(interface="socketcand", channel="can0", host="10.0.0.5")
+    assert CableConfig(interface="socketcand", channel="can0", host="10.0.0.5", port=29536).bus_kwargs() == {
+        "interface": "socketcand",
+        "channel": "can0",
+        "host": "10.0.0.5",
+        "port": 29536,
+    }
+
+
+# ------------------------------------------------------------------------------- bring-up
+def test_connect_reaches_operation_enabled_with_csp_and_zero_at_enable(make_peer, make_driver) -> None:
+    peer = make_peer(initial_position_counts=1234)
+    drv = make_driver()
+    st = drv.state()
+    assert st.link is LinkState.READY, st.fault
+    assert peer.drive_state == "OPERATION ENABLED"
+    assert drv.mode == "csp" and peer.mode == 8
+    assert drv.offset_counts == 1234  # zero "current": the position at enable is 0 m
+    assert st.position_m == 0.0
+    assert st.age_s() < 0.1
+
+
+def test_profile_position_when_the_drive_has_no_csp(make_peer, make_driver) -> None:
+    peer = make_peer(supports_csp=False)
+    drv = make_driver()
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    assert drv.mode == "pp" and peer.mode == 1
+
+
+def test_demanding_csp_from_a_drive_without_it_is_a_fault(make_peer, make_driver) -> None:
+    make_peer(supports_csp=False)
+    st = make_driver(position_mode="csp").state()
+    assert st.link is LinkState.FAULT
+    assert "cyclic synchronous" in st.fault
+
+
+def test_homing_zero_moves_the_drive_zero_to_the_home_position(make_peer, make_driver) -> None:
+    peer = make_peer(initial_position_counts=5000)
+    drv = make_driver(zero="homing", homing_method=37)
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    assert drv.offset_counts == 0 and peer.position_counts == 0
+    assert peer.mode == 8  # back in the position mode after homing
+
+
+def test_connect_without_a_drive_is_a_fault_within_the_timeout(make_driver) -> None:
+    t0 = time.monotonic()
+    st = make_driver(connect_timeout_s=0.5, sdo_timeout_s=0.1).state()
+    assert time.monotonic() - t0 < 2.0
+    assert st.link is LinkState.FAULT
+    assert "no answer from node 5" in st.fault
+
+
+# --------------------------------------------------------------------------------- motion
+@pytest.mark.parametrize("supports_csp", [True, False], ids=["csp", "pp"])
+def test_command_moves_within_the_speed_limit_and_reads_back(make_peer, make_driver, supports_csp: bool) -> None:
+    peer = make_peer(initial_position_counts=-777, supports_csp=supports_csp)
+    drv = make_driver()
+    goal_m = 0.004
+    samples: list[tuple[float, float]] = []
+    t0 = time.monotonic()
+    deadline = t0 + 2.0
+    while time.monotonic() < deadline:
+        drv.command(goal_m)  # streamed like the control loop does
+        st = drv.state()
+        samples.append((st.stamp_s, st.position_m))
+        if abs(st.position_m - goal_m) < 1e-7:
+            break
+        time.sleep(0.002)
+    elapsed = time.monotonic() - t0
+    assert abs(drv.state().position_m - goal_m) < 1e-7, f"did not arrive: {drv.state()}"
+    assert drv.state().link is LinkState.MOVING
+    assert elapsed >= 0.9 * goal_m / SPEED_M_S  # it cannot get there faster than the limit
+    # The speed seen in the status stream stays within the limit (over ≥ 40 ms windows).
+    for (ta, pa), (tb, pb) in itertools.combinations(samples, 2):
+        if tb - ta >= 0.04:
+            assert abs(pb - pa) / (tb - ta) <= 1.25 * SPEED_M_S, (ta, pa, tb, pb)
+    assert peer.position_counts == drv.to_counts(goal_m) == -777 + round(goal_m * drv.config.counts_per_m)
+
+
+def test_the_peer_receives_counts_scaled_by_counts_per_m(make_peer, make_driver) -> None:
+    peer = make_peer(initial_position_counts=100)
+    drv = make_driver(encoder_counts_per_rev=1000, quadrature=4, gear_ratio=10.0, lead_m_per_rev=0.002)
+    for q_m, counts in [(0.00123456, 24691), (0.0005, 10000), (0.009, 180000)]:  # q × 1000·4·10/0.002 = q × 2e7
+
+        def arrived(q: float = q_m, n: int = counts) -> bool:
+            drv.command(q)
+            return peer.stats().last_target_counts == 100 + n
+
+        wait_until(arrived, 1.0, f"target {q_m} m = {counts} counts")
+    assert drv.sent_targets >= 3
+
+
+def test_range_is_enforced_in_the_driver(make_peer, make_driver) -> None:
+    peer = make_peer(initial_position_counts=40)
+    drv = make_driver()
+    lo, hi = drv.to_counts(0.0), drv.to_counts(0.009)
+    for q in (-0.001, 0.012, 1e9, -1e9, 0.0091, 0.005):
+        drv.command(q)
+        time.sleep(0.005)
+    wait_until(lambda: peer.stats().last_target_counts == drv.to_counts(0.005), 1.0, "the last (in-range) target")
+    s = peer.stats()
+    assert s.min_target_counts is not None and s.max_target_counts is not None
+    assert lo <= s.min_target_counts and s.max_target_counts <= hi, (s, lo, hi)
+    assert drv.clamped_commands == 5
+    assert s.min_target_counts == lo and s.max_target_counts == hi  # clamped, not dropped
+
+
+def test_non_finite_target_is_never_sent_and_latches_fault(make_peer, make_driver) -> None:
+    peer = make_peer()
+    drv = make_driver()
+    drv.command(0.002)
+    wait_until(lambda: peer.stats().last_target_counts == drv.to_counts(0.002), 1.0, "a first target")
+    drv.command(math.nan)
+    st = drv.state()
+    assert st.link is LinkState.FAULT and "non-finite" in st.fault
+    time.sleep(0.05)  # the halt frame goes out
+    n = peer.stats().targets_acted_on
+    drv.command(0.003)  # ignored while FAULT
+    time.sleep(0.05)
+    s = peer.stats()
+    assert s.targets_acted_on == n
+    assert s.max_target_counts == drv.to_counts(0.002)  # nothing but the one real target
+    drv.reset()
+    assert drv.state().link is LinkState.READY, drv.state().fault
+
+
+def test_hold_halts_the_drive_where_it_is(make_peer, make_driver) -> None:
+    peer = make_peer()
+    drv = make_driver(max_speed_m_s=0.005)
+    drv.command(0.009)  # 1.8 s away
+    wait_until(lambda: peer.position_counts > drv.to_counts(0.0005), 1.0, "motion")
+    drv.hold()
+    assert drv.state().link is LinkState.READY
+
+    def still() -> bool:
+        a = peer.position_counts
+        time.sleep(0.03)
+        return peer.position_counts == a
+
+    wait_until(still, 1.0, "the drive to stop")
+    stopped_at = peer.position_counts
+    assert stopped_at < drv.to_counts(0.003)
+    time.sleep(0.1)
+    assert peer.position_counts == stopped_at
+    drv.command(0.001)  # commanding again clears the halt
+    wait_until(lambda: peer.position_counts == drv.to_counts(0.001), 1.0, "motion after the hold")
+
+
+# --------------------------------------------------------------------------------- faults
+def test_drive_fault_shows_with_its_code_and_reset_recovers(make_peer, make_driver) -> None:
+    peer = make_peer(initial_position_counts=10)
+    drv = make_driver()
+    drv.command(0.002)
+    wait_until(lambda: peer.position_counts == drv.to_counts(0.002), 1.0, "the first move")
+    peer.inject_fault(0x8611)
+    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and "0x8611" in s.fault and s, 1.0, "FAULT")
+    assert "following error" in st.fault
+    n = peer.stats().targets_acted_on
+    drv.command(0.004)  # not sent while FAULT
+    time.sleep(0.05)
+    assert peer.stats().targets_acted_on == n and peer.drive_state == "FAULT"
+    drv.reset()
+    st = drv.state()
+    assert st.link is LinkState.READY, st.fault
+    assert st.fault == ""
+    assert peer.drive_state == "OPERATION ENABLED"
+    assert peer.position_counts == drv.to_counts(0.002)  # no jump: the stale target was not re-sent
+    assert drv.offset_counts == 10  # the zero survives a fault reset
+    drv.command(0.004)
+    assert drv.state().link is LinkState.MOVING
+    wait_until(lambda: abs(drv.state().position_m - 0.004) < 1e-7, 1.0, "motion after reset")
+
+
+def test_silent_drive_is_a_fault_within_the_status_timeout_and_reset_recovers(make_peer, make_driver) -> None:
+    peer = make_peer(initial_position_counts=-50)
+    drv = make_driver(status_timeout_s=0.08, tpdo_event_timer_ms=10)
+    drv.command(0.001)
+    wait_until(lambda: peer.position_counts == drv.to_counts(0.001), 1.0, "the first move")
+    peer.set_silent(True)  # unplugged: the drive keeps its state
+    t0 = time.monotonic()
+    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and s, 1.0, "FAULT after silence")
+    detected_s = time.monotonic() - t0
+    assert detected_s <= 0.08 + 0.03, detected_s
+    assert "no status" in st.fault
+    peer.set_silent(False)
+    wait_until(lambda: drv.state().age_s() < 0.05, 1.0, "status again")
+    drv.reset()
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    assert drv.offset_counts == -50
+    drv.command(0.002)
+    wait_until(lambda: peer.position_counts == drv.to_counts(0.002), 1.0, "motion after reset")
+
+
+def test_closed_drive_bus_is_a_fault_and_reset_without_the_drive_stays_fault(make_peer, make_driver) -> None:
+    peer = make_peer()
+    drv = make_driver(connect_timeout_s=0.3, sdo_timeout_s=0.1)
+    peer.stop()  # the drive leaves the bus
+    t0 = time.monotonic()
+    wait_until(lambda: drv.state().link is LinkState.FAULT, 1.0, "FAULT after the drive left")
+    assert time.monotonic() - t0 <= drv.config.status_timeout_s + 0.03
+    t0 = time.monotonic()
+    drv.reset()
+    assert time.monotonic() - t0 < 2.0
+    st = drv.state()
+    assert st.link is LinkState.FAULT and "connect failed" in st.fault
+
+
+def test_restarted_drive_loses_the_current_zero_until_connect(make_peer, make_driver) -> None:
+    first = make_peer(initial_position_counts=300)
+    drv = make_driver()
+    first.stop()
+    wait_until(lambda: drv.state().link is LinkState.FAULT, 1.0, "FAULT")
+    make_peer(initial_position_counts=999)  # power-cycled: a new counter
+    drv.reset()
+    st = drv.state()
+    assert st.link is LinkState.FAULT and "zero taken at enable is lost" in st.fault
+    drv.connect()  # the operator straightened the snake: zero again
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    assert drv.offset_counts == 999
