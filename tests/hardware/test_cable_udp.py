@@ -1,0 +1,151 @@
+"""The CANopen cable driver against the peer in another process, over python-can's udp_multicast bus."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TypeVar
+
+import pytest
+
+from workstation.hardware.base import LinkState
+from workstation.hardware.cable_canopen import CableConfig, CanopenCable
+
+ROOT = Path(__file__).resolve().parents[2]
+T = TypeVar("T")
+_n = itertools.count(1)
+
+
+def wait_until(pred: Callable[[], T], timeout_s: float, what: str) -> T:
+    """Poll ``pred`` until it returns something truthy; fail with ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = pred()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.005)
+
+
+class PeerProcess:
+    """``python -m workstation.cli peers cable`` on its own multicast group and port."""
+
+    def __init__(self, *extra: str, initial_position: int = 0) -> None:
+        n = next(_n)
+        self.group = f"239.74.{os.getpid() % 200 + 20}.{n}"
+        self.port = 40000 + (os.getpid() * 13 + n) % 20000
+        cmd = [sys.executable, "-m", "workstation.cli", "peers", "cable", "--interface", "udp_multicast"]
+        cmd += ["--channel", self.group, "--port", str(self.port), "--node-id", "7"]
+        cmd += ["--initial-position", str(initial_position), "--duration", "60", *extra]  # 60 s: a safety net
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        wait_until(lambda: any("ready" in ln for ln in self.lines) or self.proc.poll() is not None, 20.0, "the peer")
+        assert self.proc.poll() is None, f"peer exited: {self.proc.stderr.read() if self.proc.stderr else ''}"
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.strip())
+
+    def config(self, **kw: object) -> CableConfig:
+        settings: dict[str, object] = {"interface": "udp_multicast", "channel": self.group, "port": self.port}
+        settings.update(node_id=7, max_speed_m_s=0.02, connect_timeout_s=3.0)
+        settings.update(kw)
+        return CableConfig(**settings)  # type: ignore[arg-type]
+
+    def summary(self) -> dict[str, object]:
+        """Stop the peer with SIGTERM and return its JSON summary line."""
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout=10)
+        self._reader.join(timeout=5)
+        return json.loads(next(ln for ln in reversed(self.lines) if ln.startswith("{")))
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(timeout=10)
+        self._reader.join(timeout=5)
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None:
+                stream.close()
+
+
+@pytest.fixture
+def make_peer() -> Iterator[Callable[..., PeerProcess]]:
+    peers: list[PeerProcess] = []
+
+    def make(*extra: str, initial_position: int = 0) -> PeerProcess:
+        peers.append(PeerProcess(*extra, initial_position=initial_position))
+        return peers[-1]
+
+    yield make
+    for p in peers:
+        p.close()
+
+
+@pytest.fixture
+def drivers() -> Iterator[list[CanopenCable]]:
+    made: list[CanopenCable] = []
+    yield made
+    for d in made:
+        d.close()
+
+
+def test_across_processes_motion_fault_reset_and_range(make_peer, drivers) -> None:
+    peer = make_peer(initial_position=500)
+    drv = CanopenCable(peer.config())
+    drivers.append(drv)
+    drv.connect()
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    assert drv.offset_counts == 500
+
+    def goes_to(q_m: float, expect_m: float | None = None) -> Callable[[], bool]:
+        def pred() -> bool:
+            drv.command(q_m)
+            return abs(drv.state().position_m - (q_m if expect_m is None else expect_m)) < 1e-7
+
+        return pred
+
+    wait_until(goes_to(0.002), 2.0, "2 mm read back")
+    peer.proc.send_signal(signal.SIGUSR1)  # peer-only hook: fault 0x8611
+    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and "0x8611" in s.fault and s, 2.0, "FAULT")
+    assert "following error" in st.fault
+    drv.reset()
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    wait_until(goes_to(0.012, expect_m=0.009), 2.0, "a 12 mm target clamped to 9 mm")
+    summary = peer.summary()
+    assert summary["position_counts"] == 500 + round(0.009 * drv.config.counts_per_m)
+    assert summary["min_target_counts"] is not None and summary["max_target_counts"] is not None
+    assert summary["min_target_counts"] >= 500  # type: ignore[operator]
+    assert summary["max_target_counts"] == 500 + round(0.009 * drv.config.counts_per_m)
+    # and the peer leaving shows as FAULT
+    wait_until(lambda: drv.state().link is LinkState.FAULT, 1.0, "FAULT after the peer exited")
+
+
+def test_killed_peer_is_a_fault_within_the_status_timeout(make_peer, drivers) -> None:
+    peer = make_peer("--no-csp")
+    drv = CanopenCable(peer.config(status_timeout_s=0.1))
+    drivers.append(drv)
+    drv.connect()
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    assert drv.mode == "pp"
+    drv.command(0.009)
+    wait_until(lambda: drv.state().position_m > 0.001, 2.0, "motion")
+    peer.proc.kill()
+    t0 = time.monotonic()
+    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and s, 1.0, "FAULT after the kill")
+    assert time.monotonic() - t0 <= 0.1 + 0.05
+    assert "no status" in st.fault
+    drv.command(0.005)  # never raises on a dead link
+    assert drv.state().link is LinkState.FAULT
