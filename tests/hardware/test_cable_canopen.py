@@ -18,6 +18,7 @@ from workstation.peers.cable_peer import CablePeer
 T = TypeVar("T")
 _channels = itertools.count()
 SPEED_M_S = 0.02  # fast moves keep the tests short
+SLACK_S = 0.25  # scheduling slack on a busy shared 2-core machine (status gaps of ~170 ms were seen)
 
 
 def wait_until(pred: Callable[[], T], timeout_s: float, what: str) -> T:
@@ -69,6 +70,8 @@ def make_driver(channel: str) -> Iterator[Callable[..., CanopenCable]]:
         settings: dict[str, object] = {"interface": "virtual", "channel": channel, "node_id": 5}
         settings["max_speed_m_s"] = SPEED_M_S
         settings["connect_timeout_s"] = 1.0
+        # Generous link timeouts: these tests run on busy shared machines (detection tests set their own).
+        settings["status_timeout_s"], settings["heartbeat_timeout_s"] = 0.5, 1.0
         settings.update(kw)
         drv = CanopenCable(CableConfig(**settings))  # type: ignore[arg-type]
         drivers.append(drv)
@@ -298,14 +301,15 @@ def test_drive_fault_shows_with_its_code_and_reset_recovers(make_peer, make_driv
 
 def test_silent_drive_is_a_fault_within_the_status_timeout_and_reset_recovers(make_peer, make_driver) -> None:
     peer = make_peer(initial_position_counts=-50)
-    drv = make_driver(status_timeout_s=0.08, tpdo_event_timer_ms=10)
+    drv = make_driver(status_timeout_s=0.2, tpdo_event_timer_ms=10)
     drv.command(0.001)
     wait_until(lambda: peer.position_counts == drv.to_counts(0.001), 1.0, "the first move")
     peer.set_silent(True)  # unplugged: the drive keeps its state
     t0 = time.monotonic()
-    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and s, 1.0, "FAULT after silence")
+    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and s, 2.0, "FAULT after silence")
     detected_s = time.monotonic() - t0
-    assert detected_s <= 0.08 + 0.03, detected_s
+    # Not before the timeout (less the last event period), and within it plus scheduling slack.
+    assert 0.2 - 0.015 <= detected_s <= 0.2 + SLACK_S, detected_s
     assert "no status" in st.fault
     peer.set_silent(False)
     wait_until(lambda: drv.state().age_s() < 0.05, 1.0, "status again")
@@ -318,11 +322,11 @@ def test_silent_drive_is_a_fault_within_the_status_timeout_and_reset_recovers(ma
 
 def test_closed_drive_bus_is_a_fault_and_reset_without_the_drive_stays_fault(make_peer, make_driver) -> None:
     peer = make_peer()
-    drv = make_driver(connect_timeout_s=0.3, sdo_timeout_s=0.1)
+    drv = make_driver(connect_timeout_s=0.3, sdo_timeout_s=0.1, status_timeout_s=0.2)
     peer.stop()  # the drive leaves the bus
     t0 = time.monotonic()
-    wait_until(lambda: drv.state().link is LinkState.FAULT, 1.0, "FAULT after the drive left")
-    assert time.monotonic() - t0 <= drv.config.status_timeout_s + 0.03
+    wait_until(lambda: drv.state().link is LinkState.FAULT, 2.0, "FAULT after the drive left")
+    assert time.monotonic() - t0 <= 0.2 + SLACK_S
     t0 = time.monotonic()
     drv.reset()
     assert time.monotonic() - t0 < 2.0

@@ -61,6 +61,7 @@ class PeerProcess:
     def config(self, **kw: object) -> CableConfig:
         settings: dict[str, object] = {"interface": "udp_multicast", "channel": self.group, "port": self.port}
         settings.update(node_id=7, max_speed_m_s=0.02, connect_timeout_s=3.0)
+        settings.update(status_timeout_s=0.5, heartbeat_timeout_s=1.0)  # busy shared machines
         settings.update(kw)
         return CableConfig(**settings)  # type: ignore[arg-type]
 
@@ -135,7 +136,7 @@ def test_across_processes_motion_fault_reset_and_range(make_peer, drivers) -> No
 
 def test_killed_peer_is_a_fault_within_the_status_timeout(make_peer, drivers) -> None:
     peer = make_peer("--no-csp")
-    drv = CanopenCable(peer.config(status_timeout_s=0.1))
+    drv = CanopenCable(peer.config(status_timeout_s=0.2))
     drivers.append(drv)
     drv.connect()
     assert drv.state().link is LinkState.READY, drv.state().fault
@@ -144,8 +145,8 @@ def test_killed_peer_is_a_fault_within_the_status_timeout(make_peer, drivers) ->
     wait_until(lambda: drv.state().position_m > 0.001, 2.0, "motion")
     peer.proc.kill()
     t0 = time.monotonic()
-    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and s, 1.0, "FAULT after the kill")
-    assert time.monotonic() - t0 <= 0.1 + 0.05
+    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and s, 2.0, "FAULT after the kill")
+    assert time.monotonic() - t0 <= 0.2 + 0.25  # the timeout plus scheduling slack on a busy machine
     assert "no status" in st.fault
     drv.command(0.005)  # never raises on a dead link
     assert drv.state().link is LinkState.FAULT

@@ -55,6 +55,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import queue
 import threading
 import time
 from dataclasses import dataclass
@@ -106,6 +107,9 @@ class CableConfig:
         homing_timeout_s: how long homing may take [s].
         tpdo_event_timer_ms: status TPDO event timer [ms], 1..65535.
         status_timeout_s: status older than this is a lost link (FAULT) [s]; must exceed the event timer.
+            The default 0.25 s (12 event periods) is what a Python stack on a busy 2-core machine
+            keeps without false alarms (gaps of 100–170 ms between status frames were seen here
+            under load); lower it on a quiet, dedicated machine.
         heartbeat_ms: drive heartbeat producer time written to 0x1017 [ms]; 0 leaves the drive's value
             and disables heartbeat monitoring.
         heartbeat_timeout_s: no heartbeat for this long is a lost link [s]; must exceed the heartbeat period.
@@ -133,9 +137,9 @@ class CableConfig:
     homing_method: int = 37
     homing_timeout_s: float = 10.0
     tpdo_event_timer_ms: int = 20
-    status_timeout_s: float = 0.1
+    status_timeout_s: float = 0.25
     heartbeat_ms: int = 100
-    heartbeat_timeout_s: float = 0.35
+    heartbeat_timeout_s: float = 0.5
     connect_timeout_s: float = 3.0
     sdo_timeout_s: float = 0.3
     velocity_unit: str = "counts_per_s"
@@ -232,15 +236,17 @@ class CanopenCable:
         self.config = config
         self._cpm = config.counts_per_m
         self._max_counts = round(config.max_position_m * self._cpm)
+        self._max_m = config.max_position_m
         self._lock = threading.Lock()  # guards the fields below; never held across I/O
         self._tx_lock = threading.Lock()  # serialises use of RPDO1 (sender thread vs reset)
         self._stop = threading.Event()
-        self._wake = threading.Event()
+        self._posted: queue.SimpleQueue[int | None] = queue.SimpleQueue()  # targets [counts]; None = halt
         self._threads: list[threading.Thread] = []
         self._network: canopen.Network | None = None
         self._node: BaseNode402 | None = None
         self._rpdo: Any = None
-        self._link = LinkState.DISCONNECTED
+        self._link = LinkState.DISCONNECTED  # never MOVING: that is READY + _streaming
+        self._streaming = False
         self._fault = ""
         self._drive_fault = False
         self._code_read = False
@@ -254,8 +260,7 @@ class CanopenCable:
         self._nmt_grace_until = 0.0
         self._booted = False
         self._offset: int | None = None
-        self._pending: int | None = None
-        self._halt_req = False
+        self._offset_c = 0  # the offset for the hot path [counts]
         self._mode = 0
         self.clamped_commands = 0  # finite targets clamped into [0, max]
         self.sent_targets = 0  # targets handed to the bus
@@ -272,38 +277,40 @@ class CanopenCable:
         with self._lock:
             self._check_locked(now)
             offset = self._offset or 0
-            return CableState(
-                (self._pos_counts - offset) / self._cpm, self._stamp, self._link, self._fault_text_locked()
-            )
+            link = LinkState.MOVING if self._link is LinkState.READY and self._streaming else self._link
+            return CableState((self._pos_counts - offset) / self._cpm, self._stamp, link, self._fault_text_locked())
 
     def command(self, position_m: float) -> None:
-        """Post the next target [m]: clamped into [0, max]; NaN/inf latches FAULT and halts. Never blocks."""
-        with self._lock:
-            if self._link is not LinkState.READY and self._link is not LinkState.MOVING:
-                return
-            if not math.isfinite(position_m):
-                self._link = LinkState.FAULT
-                self._fault = f"non-finite cable target refused ({position_m}); drive halted"
-                self._pending = None
-                self._halt_req = True
-            else:
-                if position_m < 0.0 or position_m > self.config.max_position_m:
-                    self.clamped_commands += 1
-                    position_m = min(max(position_m, 0.0), self.config.max_position_m)
-                self._pending = (self._offset or 0) + round(position_m * self._cpm)
-                self._halt_req = False
-                self._link = LinkState.MOVING
-        self._wake.set()
+        """Post the next target [m]: clamped into [0, max]; NaN/inf latches FAULT and halts. Never blocks.
+
+        Only reads and writes attributes and puts the target [counts] on a queue (no lock, no
+        I/O); the sender thread sends the latest posted target. Ignored unless the link is READY
+        or MOVING.
+        """
+        if self._link is not LinkState.READY:
+            return
+        if not math.isfinite(position_m):
+            with self._lock:
+                if self._link is LinkState.READY:
+                    self._link = LinkState.FAULT
+                    self._fault = f"non-finite cable target refused ({position_m}); drive halted"
+                    self._streaming = False
+            self._posted.put(None)
+            return
+        if position_m < 0.0:
+            self.clamped_commands += 1
+            position_m = 0.0
+        elif position_m > self._max_m:
+            self.clamped_commands += 1
+            position_m = self._max_m
+        self._streaming = True
+        self._posted.put(self._offset_c + round(position_m * self._cpm))
 
     def hold(self) -> None:
         """Stop commanding and halt the drive where it is (controlword bit 8, target = measured)."""
-        with self._lock:
-            self._pending = None
-            if self._link is LinkState.MOVING:
-                self._link = LinkState.READY
-            if self._node is not None:
-                self._halt_req = True
-        self._wake.set()
+        self._streaming = False
+        if self._node is not None:
+            self._posted.put(None)
 
     def reset(self) -> None:
         """Clear a fault (blocks, ≤ ~2 s): fault reset on the drive, or reconnect after a lost link."""
@@ -311,7 +318,7 @@ class CanopenCable:
         with self._lock:
             self._check_locked(now)
             link = self._link
-            if link is LinkState.READY or link is LinkState.MOVING or link is LinkState.CONNECTING:
+            if link is LinkState.READY or link is LinkState.CONNECTING:
                 return
             lost = (
                 self._node is None
@@ -322,7 +329,8 @@ class CanopenCable:
                 or self._fault.startswith("CAN send failed")
             )
             self._link = LinkState.CONNECTING
-            self._pending = None
+            self._streaming = False
+        self._drain()
         if link is LinkState.DISCONNECTED or lost:
             self._teardown()
             self._bring_up(initial=link is LinkState.DISCONNECTED or self._offset is None)
@@ -369,7 +377,8 @@ class CanopenCable:
             self._error_code = self._emcy_code = 0
             self._nmt_state = None
             self._nmt_grace_until = 0.0
-            self._pending, self._halt_req = None, False
+            self._streaming = False
+        self._drain()
         try:
             self._open(initial)
         except Exception as exc:  # connect never raises: FAULT with the reason
@@ -467,6 +476,8 @@ class CanopenCable:
         if cfg.zero == "current" and (initial or self._offset is None):
             with self._lock:
                 self._offset = self._pos_counts
+        assert self._offset is not None
+        self._offset_c = self._offset
         self._write_limits()
 
     def _configure_pdos(self, node: BaseNode402) -> None:
@@ -526,8 +537,9 @@ class CanopenCable:
                 self._node.state = "OPERATION ENABLED"
             except RuntimeError as exc:
                 raise CableError(f"cannot reach OPERATION ENABLED (drive is {self._node.state}): {exc}") from exc
+        self._drain()
         with self._lock:
-            self._pending, self._halt_req = None, False
+            self._streaming = False
 
     def _fault_reset(self) -> None:
         """Rising edge of controlword bit 7 (0x00 then 0x80), then wait until the fault bit clears."""
@@ -613,7 +625,7 @@ class CanopenCable:
 
     def _check_locked(self, now: float) -> None:
         """Latch FAULT when the link is up but the status is stale, the heartbeat lost or the drive faulted."""
-        if self._link is not LinkState.READY and self._link is not LinkState.MOVING:
+        if self._link is not LinkState.READY:
             return
         cfg = self.config
         reason = ""
@@ -637,7 +649,7 @@ class CanopenCable:
         if reason:
             self._link = LinkState.FAULT
             self._fault = reason
-            self._pending = None
+            self._streaming = False
 
     def _fault_text_locked(self) -> str:
         if self._drive_fault and self._link is LinkState.FAULT:
@@ -668,33 +680,45 @@ class CanopenCable:
             with self._lock:
                 self._emcy_code = int(err.code)
 
+    def _drain(self) -> None:
+        """Drop posted targets (before enabling: nothing old may go out afterwards)."""
+        with contextlib.suppress(queue.Empty):
+            while True:
+                self._posted.get_nowait()
+
     def _sender(self) -> None:
         """Sends the latest posted target (or a halt); the only RPDO user while the link is up."""
         pp = self._mode == c.MODE_PROFILE_POSITION
         while not self._stop.is_set():
-            self._wake.wait(0.05)
-            self._wake.clear()
+            try:
+                item = self._posted.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            with contextlib.suppress(queue.Empty):
+                while True:  # the latest target wins
+                    item = self._posted.get_nowait()
+            if self._stop.is_set():
+                break
             with self._lock:
                 self._check_locked(time.monotonic())
-                target, self._pending = self._pending, None
-                halt, self._halt_req = self._halt_req, False
-                live = self._link is LinkState.READY or self._link is LinkState.MOVING
+                live = self._link is LinkState.READY
                 hold_at = self._pos_counts
             try:
-                if halt:
+                if item is None:
                     self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_HALT, hold_at)
-                elif target is not None and live:
+                elif live:
                     if pp:
-                        self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY, target)
-                        self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_NEW_SETPOINT, target)
+                        self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY, item)
+                        self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_NEW_SETPOINT, item)
                     else:
-                        self._send(c.CMD_ENABLE_OPERATION, target)
+                        self._send(c.CMD_ENABLE_OPERATION, item)
                     self.sent_targets += 1
             except Exception as exc:  # a failed send is a FAULT, never an exception
                 with self._lock:
-                    if self._link is LinkState.READY or self._link is LinkState.MOVING:
+                    if self._link is LinkState.READY:
                         self._link = LinkState.FAULT
                         self._fault = f"CAN send failed: {type(exc).__name__}: {exc}"
+                        self._streaming = False
 
     def _supervisor(self) -> None:
         """Latches link faults every 10 ms; reads 0x603F once after a drive fault."""
@@ -714,7 +738,7 @@ class CanopenCable:
 
     def _teardown(self) -> None:
         self._stop.set()
-        self._wake.set()
+        self._posted.put(None)  # wakes the sender (it exits without sending)
         for t in self._threads:
             if t is not threading.current_thread():
                 t.join(timeout=2.0)
