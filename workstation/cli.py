@@ -72,9 +72,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         from workstation.service.serve import main_serve
 
         api_port = args.api_port if args.api_port > 0 else None
-        return main_serve(
-            args.host, args.port, args.rate, args.api_host, api_port, args.lease_timeout, args.hardware
-        )
+        return main_serve(args.host, args.port, args.rate, args.api_host, api_port, args.lease_timeout, args.hardware)
     if args.command == "simulate":
         from workstation.headless.simulate import main_simulate
 

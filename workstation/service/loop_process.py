@@ -320,12 +320,21 @@ class ControlProcess:
 Service = ControlService | ControlProcess
 
 
-def _child_main(conn: Connection, buf: Any, params: dict[str, Any], fifo_priority: int | None, parent_pid: int) -> None:
+def _child_main(
+    conn: Connection,
+    buf: Any,
+    params: dict[str, Any],
+    fifo_priority: int | None,
+    parent_pid: int,
+    hardware: HardwareConfig | None = None,
+) -> None:
     """The control process: build the service, publish every period into the ring, serve requests."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it stops us cleanly
     sys.setswitchinterval(2e-4)  # the request thread must not hold the GIL long when the loop wakes
     ring = SnapshotRing(buf)
     try:
+        if hardware is not None:
+            params = {**params, "q0": None, "driver": _hardware_robot(hardware)}
         svc = ControlService(**params)
     except Exception as exc:  # refuse to start with the reason, not a traceback in another process
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))

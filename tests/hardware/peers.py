@@ -1,0 +1,113 @@
+"""Both protocol-level peers as subprocesses, and a hardware config pointing at them (for the
+service-level hardware tests)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TypeVar
+
+ROOT = Path(__file__).resolve().parents[2]
+T = TypeVar("T")
+
+
+def wait_until(pred: Callable[[], T], timeout_s: float, what: str) -> T:
+    """Poll ``pred`` until truthy; fail naming ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = pred()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.005)
+
+
+class Peer:
+    """``python -m workstation.cli peers ...`` until ``close``; ``ready`` once its ready line is seen."""
+
+    def __init__(self, args: Sequence[str], ready: str) -> None:
+        cmd = [sys.executable, "-m", "workstation.cli", "peers", *args]
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+        wait_until(lambda: any(ready in ln for ln in self.lines) or self.proc.poll() is not None, 30.0, "the peer")
+        if self.proc.poll() is not None:
+            err = self.proc.stderr.read() if self.proc.stderr else ""
+            raise AssertionError(f"peer {args[0]} exited: {err}")
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.strip())
+
+    def signal(self, sig: int) -> None:
+        self.proc.send_signal(sig)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(10)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        for s in (self.proc.stdout, self.proc.stderr):
+            if s is not None:
+                s.close()
+
+
+def ur_peer(host: str, q0: Sequence[float], controller: str = "cb3") -> Peer:
+    q = ",".join(f"{v:.12g}" for v in q0)
+    return Peer(["ur", "--host", host, "--controller", controller, "--q0", q], "ready")
+
+
+def cable_peer(group: str, port: int, node_id: int = 7) -> Peer:
+    args = ["cable", "--interface", "udp_multicast", "--channel", group, "--port", str(port)]
+    return Peer([*args, "--node-id", str(node_id), "--duration", "300"], "ready")
+
+
+def unique_endpoints(k: int) -> tuple[str, str, int]:
+    """A loopback address for the UR peer and a multicast group + UDP port for the cable bus,
+    distinct per test process and call ``k``."""
+    n = (os.getpid() % 50) * 4 + k
+    return f"127.0.{10 + n // 250}.{2 + n % 250}", f"239.75.{os.getpid() % 200 + 20}.{k + 1}", 30000 + n * 7 % 9000
+
+
+def hardware_toml(host: str, group: str, port: int, node_id: int = 7) -> str:
+    """A config for both peers (timeouts generous for a busy shared machine)."""
+    return f"""
+[arm]
+host = "{host}"
+lookahead_time_s = 0.03
+gain = 1000
+connect_timeout_s = 5.0
+rt_priority = 30  # ur_rtde's receive thread under SCHED_FIFO: on time on a busy machine
+
+[cable]
+interface = "udp_multicast"
+channel = "{group}"
+port = {port}
+node_id = {node_id}
+max_speed_m_s = 0.02
+status_timeout_s = 0.5
+heartbeat_timeout_s = 1.0
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])

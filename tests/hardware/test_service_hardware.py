@@ -1,0 +1,195 @@
+"""The control service driving both protocol-level peers over real sockets and a real CAN
+transport (python-can udp_multicast): a REST path followed with the RCM held and the simulation's
+tip error; a killed arm peer, a cable drive fault and a protective stop each stop motion, show
+the fault, refuse enabling, and recover on reset."""
+
+from __future__ import annotations
+
+import json
+import signal
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tests.hardware.peers import Peer, cable_peer, free_port, hardware_toml, unique_endpoints, ur_peer, wait_until
+from workstation.hardware.config import load_hardware_config
+from workstation.scene.anatomy import DEFAULT_ANATOMY
+from workstation.service.control_service import ControlService, ServiceError, docked_q
+from workstation.service.loop_process import ControlProcess
+
+RATE = 125.0
+A = "tester"
+
+
+class Rig:
+    def __init__(self, tmp: Path, k: int) -> None:
+        self.host, self.group, self.port = unique_endpoints(k)
+        self.q0 = docked_q(DEFAULT_ANATOMY.lesion_hole)
+        self.ur: Peer = ur_peer(self.host, self.q0[:6])
+        self.cable: Peer = cable_peer(self.group, self.port)
+        self.config_path = tmp / "hardware.toml"
+        self.config_path.write_text(hardware_toml(self.host, self.group, self.port))
+        self.svc = ControlProcess(rate_hz=RATE, hardware=load_hardware_config(self.config_path, RATE))
+        self.svc.start()
+
+    def close(self) -> None:
+        self.svc.stop()
+        self.ur.close()
+        self.cable.close()
+
+
+@pytest.fixture
+def rig(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[Rig]:
+    r = Rig(tmp_path, hash(request.node.name) % 4)
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def _links_ready(svc: ControlProcess) -> bool:
+    s = svc.snapshot()
+    return s.hardware and s.arm_link in ("ready", "moving") and s.cable_link in ("ready", "moving") and not s.fault
+
+
+def _start_moving(svc: ControlProcess, dx_m: float = 0.003) -> np.ndarray:
+    wait_until(lambda: _links_ready(svc), 15, "both links ready")
+    svc.take_control(A)
+    svc.enable(A)
+    snap = svc.snapshot()
+    side = np.cross(snap.entry_axis, [0.0, 1.0, 0.0])
+    target = np.asarray(snap.model_tip_m) + dx_m * side / np.linalg.norm(side)
+    svc.set_target(A, target)
+    wait_until(lambda: svc.snapshot().mode == "tracking", 5, "tracking")
+    return target
+
+
+def _call(url: str, token: str, method: str = "GET", body: Any = None) -> Any:
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url, data=data, method=method)
+    req.add_header("Authorization", f"Bearer {token}")
+    if data is not None:
+        req.add_header("Content-Type", "application/json")
+    with urllib.request.urlopen(req, timeout=30) as resp:
+        return json.loads(resp.read() or b"null")
+
+
+def _path_points(tip: np.ndarray, axis: np.ndarray) -> list[list[float]]:
+    """A 3 × 3 mm square beside the tip, perpendicular to the shaft."""
+    u = np.cross(axis, [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    corners = [(0, 0), (1, 0), (1, 1), (0, 1)]
+    return [(tip + 0.003 * (a * u + b * v)).tolist() for a, b in corners]
+
+
+def _sim_tip_errors(points: list[list[float]], speed: float) -> np.ndarray:
+    """The same path through the simulated service (ticked directly), for comparison."""
+    svc = ControlService(rate_hz=RATE)
+    svc.take_control(A)
+    svc.enable(A)
+    pid = svc.run_path(A, points, speed, closed=True)
+    errs = []
+    for _ in range(int(60 * RATE)):
+        s = svc.tick()
+        if s.path_id == pid and s.mode == "path":
+            errs.append(s.tip_error_m)
+        if svc.path_outcome(pid) is not None:
+            break
+    return np.asarray(errs)
+
+
+def test_a_rest_path_is_followed_on_the_peers_like_in_simulation(rig: Rig) -> None:
+    from workstation.api.app import create_app
+    from workstation.api.server import ApiServer
+
+    svc = rig.svc
+    wait_until(lambda: _links_ready(svc), 15, "both links ready")
+    token = "t" * 32
+    api = ApiServer(create_app(svc, token, lease_timeout_s=30.0, scene_port=0), "127.0.0.1", free_port())
+    api.start()
+    try:
+        base = f"{api.url}/api/v1"
+        state = _call(f"{base}/state", token)
+        assert state["hardware"] and state["arm_link"] == "ready" and state["cable_link"] == "ready", state["fault"]
+        _call(f"{base}/control", token, "POST")
+        _call(f"{base}/enable", token, "POST")
+        snap = svc.snapshot()
+        points = _path_points(np.asarray(snap.model_tip_m), np.asarray(snap.entry_axis))
+        speed = 0.005
+        posted = _call(f"{base}/paths", token, "POST", {"points_m": points, "speed_m_s": speed, "closed": True})
+        start = svc.snapshot().seq
+        wait_until(lambda: _call(f"{base}/paths/{posted['id']}", token)["state"] == "done", 30, "the path done")
+        seen = svc.snapshots_since(start)
+    finally:
+        api.stop()
+    on_path = [s for s in seen if s.path_id == posted["id"] and s.mode == "path"]
+    assert len(on_path) > 100 and all(s.hardware for s in on_path)
+    assert max(s.rcm_distance_m for s in seen) <= snap.eps_m
+    assert not any(s.fault for s in seen) and all(s.status == "solved" for s in on_path)
+    hw = np.array([s.tip_error_m for s in on_path])
+    sim = _sim_tip_errors(points, speed)
+    print(
+        f"\ntip error on the peers: mean {hw.mean() * 1e3:.4f} mm, max {hw.max() * 1e3:.4f} mm; "
+        f"simulation: mean {sim.mean() * 1e3:.4f} mm, max {sim.max() * 1e3:.4f} mm; "
+        f"RCM max {max(s.rcm_distance_m for s in seen) * 1e3:.4f} mm"
+    )
+    assert abs(hw.mean() - sim.mean()) <= 1e-4  # the issue's target: the simulation's ± 0.1 mm
+
+
+def test_a_killed_arm_peer_stops_motion_and_blocks_enabling(rig: Rig) -> None:
+    svc = rig.svc
+    _start_moving(svc)
+    before = svc.snapshot().seq
+    rig.ur.kill()
+    faulted = wait_until(
+        lambda: next((s for s in svc.snapshots_since(before) if s.fault), None), 5, "the fault to show"
+    )
+    after_kill = [s for s in svc.snapshots_since(before) if s.seq <= faulted.seq]
+    print(f"\nkilled → fault shown after {len(after_kill)} periods: {faulted.fault}")
+    assert not faulted.enabled and faulted.mode == "fault" and faulted.arm_link == "fault"
+    with pytest.raises(ServiceError, match="cannot enable motion: arm"):
+        svc.enable(A)
+
+
+def test_a_cable_fault_holds_the_arm_and_reset_recovers(rig: Rig) -> None:
+    svc = rig.svc
+    _start_moving(svc, dx_m=0.006)
+    rig.cable.signal(signal.SIGUSR1)  # peer-only hook: the drive faults
+    faulted = wait_until(lambda: (s := svc.snapshot()).fault and s, 5, "the cable fault")
+    assert not faulted.enabled and faulted.cable_link == "fault"
+    q_hold = np.array(svc.snapshot().q[:6])
+    wait_until(lambda: len(svc.snapshots_since(faulted.seq)) > 25, 5, "a few periods")
+    for s in svc.snapshots_since(faulted.seq + 3):  # the arm stays where it stopped
+        np.testing.assert_allclose(s.q[:6], q_hold, atol=1e-6)
+    with pytest.raises(ServiceError, match="cannot enable motion: cable"):
+        svc.enable(A)
+    svc.reset_estop(A)  # the operator's reset: fault reset on the drive
+    wait_until(lambda: _links_ready(svc), 10, "the cable back")
+    svc.enable(A)
+    assert svc.snapshot().fault == ""
+
+
+def test_a_protective_stop_stops_motion_and_the_operator_resumes(rig: Rig) -> None:
+    import socket
+
+    svc = rig.svc
+    _start_moving(svc, dx_m=0.006)
+    with socket.create_connection((rig.host, 29999), timeout=5) as dash:
+        dash.recv(1024)  # welcome line
+        dash.sendall(b"peer protective stop\n")
+        dash.recv(1024)
+    stopped = wait_until(lambda: (s := svc.snapshot()).fault and s, 5, "the protective stop")
+    assert not stopped.enabled and "protective" in stopped.fault
+    with pytest.raises(ServiceError, match="protective"):
+        svc.enable(A)
+    svc.reset_estop(A)  # unlocks the protective stop on the robot's dashboard
+    wait_until(lambda: _links_ready(svc), 15, "the arm resumable")
+    svc.enable(A)
+    target = np.asarray(svc.snapshot().model_tip_m) + [0.0, 0.0, 0.001]
+    svc.set_target(A, target)
+    wait_until(lambda: float(np.linalg.norm(svc.snapshot().model_tip_m - target)) < 2e-4, 10, "motion again")
