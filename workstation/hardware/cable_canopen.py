@@ -46,7 +46,8 @@ rounding is normal and the clamped value is safe; ``clamped_commands`` counts th
 non-finite target is never sent: it latches FAULT and halts the drive.
 
 Threads: the python-can notifier (status frames, heartbeats, EMCY), a sender thread
-(``command()`` only posts the latest target and wakes it, so it never waits for the bus) and a
+(``command()`` only leaves the latest target in a one-slot mailbox that the sender polls, so it
+never waits for the bus nor makes a system call) and a
 supervisor (latches link faults, reads the error code 0x603F over SDO after a drive fault).
 """
 
@@ -55,7 +56,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import queue
 import threading
 import time
 from dataclasses import dataclass
@@ -75,6 +75,7 @@ ZERO_METHODS = ("current", "homing")
 POSITION_MODES = ("auto", "csp", "pp")
 VELOCITY_UNITS = ("counts_per_s", "rpm")
 _INT32_MAX = 2**31 - 1
+_HALT = object()  # mailbox item: halt the drive where it is
 
 
 class CableError(Exception):
@@ -240,7 +241,8 @@ class CanopenCable:
         self._lock = threading.Lock()  # guards the fields below; never held across I/O
         self._tx_lock = threading.Lock()  # serialises use of RPDO1 (sender thread vs reset)
         self._stop = threading.Event()
-        self._posted: queue.SimpleQueue[int | None] = queue.SimpleQueue()  # targets [counts]; None = halt
+        # The mailbox from command()/hold() to the sender: one slot, written and read atomically.
+        self._slot: int | object | None = None  # a target [counts], _HALT, or None (nothing)
         self._threads: list[threading.Thread] = []
         self._network: canopen.Network | None = None
         self._node: BaseNode402 | None = None
@@ -283,9 +285,10 @@ class CanopenCable:
     def command(self, position_m: float) -> None:
         """Post the next target [m]: clamped into [0, max]; NaN/inf latches FAULT and halts. Never blocks.
 
-        Only reads and writes attributes and puts the target [counts] on a queue (no lock, no
-        I/O); the sender thread sends the latest posted target. Ignored unless the link is READY
-        or MOVING.
+        Only reads and writes attributes (no lock, no system call, no I/O): the target [counts]
+        goes into a one-slot mailbox that the sender thread polls every millisecond while
+        streaming (so a target leaves ≤ ~1 ms later; the latest one wins). Ignored unless the link
+        is READY or MOVING.
         """
         if self._link is not LinkState.READY:
             return
@@ -295,7 +298,7 @@ class CanopenCable:
                     self._link = LinkState.FAULT
                     self._fault = f"non-finite cable target refused ({position_m}); drive halted"
                     self._streaming = False
-            self._posted.put(None)
+            self._slot = _HALT
             return
         if position_m < 0.0:
             self.clamped_commands += 1
@@ -304,13 +307,13 @@ class CanopenCable:
             self.clamped_commands += 1
             position_m = self._max_m
         self._streaming = True
-        self._posted.put(self._offset_c + round(position_m * self._cpm))
+        self._slot = self._offset_c + round(position_m * self._cpm)
 
     def hold(self) -> None:
         """Stop commanding and halt the drive where it is (controlword bit 8, target = measured)."""
         self._streaming = False
         if self._node is not None:
-            self._posted.put(None)
+            self._slot = _HALT
 
     def reset(self) -> None:
         """Clear a fault (blocks, ≤ ~2 s): fault reset on the drive, or reconnect after a lost link."""
@@ -681,32 +684,35 @@ class CanopenCable:
                 self._emcy_code = int(err.code)
 
     def _drain(self) -> None:
-        """Drop posted targets (before enabling: nothing old may go out afterwards)."""
-        with contextlib.suppress(queue.Empty):
-            while True:
-                self._posted.get_nowait()
+        """Empty the mailbox (before enabling: nothing old may go out afterwards)."""
+        self._slot = None
 
     def _sender(self) -> None:
-        """Sends the latest posted target (or a halt); the only RPDO user while the link is up."""
+        """Polls the mailbox and sends a new target (or a halt); the only RPDO user while the link is up.
+
+        Polling (every 1 ms while active, every 10 ms after 0.2 s without a new item) keeps
+        ``command()`` free of the system call a wake-up would cost on the loop's thread.
+        """
         pp = self._mode == c.MODE_PROFILE_POSITION
-        while not self._stop.is_set():
-            try:
-                item = self._posted.get(timeout=0.05)
-            except queue.Empty:
+        last: int | object | None = None
+        last_change = 0.0
+        tick = 0.01
+        while not self._stop.wait(tick):
+            item = self._slot
+            now = time.monotonic()
+            if item is None or item == last:
+                last = item
+                tick = 0.001 if now - last_change < 0.2 else 0.01
                 continue
-            with contextlib.suppress(queue.Empty):
-                while True:  # the latest target wins
-                    item = self._posted.get_nowait()
-            if self._stop.is_set():
-                break
+            last, last_change, tick = item, now, 0.001
             with self._lock:
-                self._check_locked(time.monotonic())
+                self._check_locked(now)
                 live = self._link is LinkState.READY
                 hold_at = self._pos_counts
             try:
-                if item is None:
+                if item is _HALT:
                     self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_HALT, hold_at)
-                elif live:
+                elif live and isinstance(item, int):
                     if pp:
                         self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY, item)
                         self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_NEW_SETPOINT, item)
@@ -738,7 +744,6 @@ class CanopenCable:
 
     def _teardown(self) -> None:
         self._stop.set()
-        self._posted.put(None)  # wakes the sender (it exits without sending)
         for t in self._threads:
             if t is not threading.current_thread():
                 t.join(timeout=2.0)
