@@ -275,14 +275,19 @@ def test_hold_halts_the_drive_where_it_is(make_peer, make_driver) -> None:
 
 
 # --------------------------------------------------------------------------------- faults
-def test_drive_fault_shows_with_its_code_and_reset_recovers(make_peer, make_driver) -> None:
-    peer = make_peer(initial_position_counts=10)
-    drv = make_driver()
-    drv.command(0.002)
-    wait_until(lambda: peer.position_counts == drv.to_counts(0.002), 1.0, "the first move")
-    peer.inject_fault(0x8611)
+@pytest.mark.parametrize("supports_csp", [True, False], ids=["csp", "pp"])
+def test_drive_fault_mid_move_shows_its_code_and_reset_recovers_without_a_jump(
+    make_peer, make_driver, supports_csp: bool
+) -> None:
+    peer = make_peer(initial_position_counts=10, supports_csp=supports_csp)
+    drv = make_driver(max_speed_m_s=0.005)
+    drv.command(0.006)  # 1.2 s away: the fault comes mid-move
+    wait_until(lambda: peer.position_counts > drv.to_counts(0.001), 1.0, "motion")
+    peer.inject_fault(0x8611)  # the drive stops where it is
     st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and "0x8611" in s.fault and s, 1.0, "FAULT")
     assert "following error" in st.fault
+    stopped_at = peer.position_counts
+    assert stopped_at < drv.to_counts(0.003)
     n = peer.stats().targets_acted_on
     drv.command(0.004)  # not sent while FAULT
     time.sleep(0.05)
@@ -292,11 +297,15 @@ def test_drive_fault_shows_with_its_code_and_reset_recovers(make_peer, make_driv
     assert st.link is LinkState.READY, st.fault
     assert st.fault == ""
     assert peer.drive_state == "OPERATION ENABLED"
-    assert peer.position_counts == drv.to_counts(0.002)  # no jump: the stale target was not re-sent
     assert drv.offset_counts == 10  # the zero survives a fault reset
+    # No jump: enabling re-sent RPDO1 with the measured position, not the stale 6 mm target.
+    time.sleep(0.1)
+    assert peer.position_counts == stopped_at
+    assert peer.stats().last_target_counts in (stopped_at, drv.to_counts(0.006))
+    assert peer.stats().targets_acted_on <= n + 1
     drv.command(0.004)
     assert drv.state().link is LinkState.MOVING
-    wait_until(lambda: abs(drv.state().position_m - 0.004) < 1e-7, 1.0, "motion after reset")
+    wait_until(lambda: abs(drv.state().position_m - 0.004) < 1e-7, 2.0, "motion after reset")
 
 
 def test_silent_drive_is_a_fault_within_the_status_timeout_and_reset_recovers(make_peer, make_driver) -> None:
