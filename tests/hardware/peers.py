@@ -94,7 +94,6 @@ host = "{host}"
 lookahead_time_s = 0.03
 gain = 1000
 connect_timeout_s = 5.0
-rt_priority = 30  # ur_rtde's receive thread under SCHED_FIFO: on time on a busy machine
 
 [cable]
 interface = "udp_multicast"
@@ -102,6 +101,7 @@ channel = "{group}"
 port = {port}
 node_id = {node_id}
 max_speed_m_s = 0.02
+tpdo_event_timer_ms = 8  # status every control period (125 Hz): the measured cable lags less
 status_timeout_s = 0.5
 heartbeat_timeout_s = 1.0
 """

@@ -5,6 +5,7 @@ the fault, refuse enabling, and recover on reset."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import signal
 import urllib.request
@@ -22,6 +23,7 @@ from workstation.service.control_service import ControlService, ServiceError, do
 from workstation.service.loop_process import ControlProcess
 
 RATE = 125.0
+_RIGS = itertools.count()
 A = "tester"
 
 
@@ -43,8 +45,8 @@ class Rig:
 
 
 @pytest.fixture
-def rig(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[Rig]:
-    r = Rig(tmp_path, hash(request.node.name) % 4)
+def rig(tmp_path: Path) -> Iterator[Rig]:
+    r = Rig(tmp_path, next(_RIGS))
     try:
         yield r
     finally:
