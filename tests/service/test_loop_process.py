@@ -104,6 +104,17 @@ def test_a_dead_control_process_is_reported_and_refuses_requests(proc: ControlPr
     proc.client_disconnected("a")  # and to disconnect
 
 
+def test_a_stalled_loop_is_reported(proc: ControlProcess) -> None:
+    assert proc.snapshot().fault == ""
+    assert proc.pid is not None
+    os.kill(proc.pid, signal.SIGSTOP)  # frozen, as if something held its GIL
+    try:
+        _wait(lambda: "stalled" in proc.snapshot().fault, 3, "the stall to show")
+    finally:
+        os.kill(proc.pid, signal.SIGCONT)
+    _wait(lambda: proc.snapshot().fault == "", 3, "the loop back")
+
+
 def test_the_child_stops_when_its_parent_dies(q0: list[float], tmp_path: Path) -> None:
     script = tmp_path / "parent.py"
     script.write_text(

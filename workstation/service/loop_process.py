@@ -72,6 +72,8 @@ REQUESTS = frozenset(
         "path_outcome",
     }
 )
+#: A snapshot older than this is reported as a stalled loop [s].
+STALL_S = 0.25
 _ERRORS: dict[str, type[ServiceError]] = {"NotHolderError": NotHolderError, "ServiceError": ServiceError}
 
 
@@ -226,6 +228,9 @@ class ControlProcess:
             self._dead_reason = f"the control process exited (code {self._proc.exitcode}): nothing is commanded"
         if self._dead_reason and (self._proc is None or not self._proc.is_alive()):
             return replace(snap, mode="estop", enabled=False, fault=self._dead_reason)
+        age = time.time() - snap.wall_s
+        if self._ready and age > max(STALL_S, 20 * self.period_s):
+            return replace(snap, fault=f"the control loop has not published for {age:.2f} s (stalled)")
         return snap
 
     def snapshots_since(self, seq: int) -> list[Snapshot]:
