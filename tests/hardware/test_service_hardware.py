@@ -195,3 +195,72 @@ def test_a_protective_stop_stops_motion_and_the_operator_resumes(rig: Rig) -> No
     target = np.asarray(svc.snapshot().model_tip_m) + [0.0, 0.0, 0.001]
     svc.set_target(A, target)
     wait_until(lambda: float(np.linalg.norm(svc.snapshot().model_tip_m - target)) < 2e-4, 10, "motion again")
+
+
+def test_serve_hardware_runs_against_the_peers_and_quits_on_sigint(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    host, group, port = unique_endpoints(next(_RIGS))
+    ur = ur_peer(host, docked_q(DEFAULT_ANATOMY.lesion_hole)[:6])
+    cable = cable_peer(group, port)
+    cfg = tmp_path / "hardware.toml"
+    cfg.write_text(hardware_toml(host, group, port))
+    scene_port, api_port = free_port(), free_port()
+    token = "s" * 32
+    cmd = [sys.executable, "-m", "workstation.cli", "serve", "--hardware", str(cfg)]
+    cmd += ["--port", str(scene_port), "--api-port", str(api_port)]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=Path(__file__).resolve().parents[2],
+        env={**os.environ, "WORKSTATION_TOKEN": token},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        lines: list[str] = []
+        while not any("REST API:" in ln for ln in lines):
+            line = proc.stdout.readline()
+            assert line, "serve exited: " + "".join(lines)
+            lines.append(line)
+        banner = "".join(lines)
+        assert f"HARDWARE: {host}" in banner, banner
+        base = f"http://127.0.0.1:{api_port}/api/v1"
+        state = wait_until(
+            lambda: (s := _call(f"{base}/state", token))["arm_link"] == "ready" and s["cable_link"] == "ready" and s,
+            15,
+            "both links ready through the API",
+        )
+        assert state["hardware"] and state["fault"] == ""
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+        assert proc.returncode == 0, out
+        assert "stopped." in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+        ur.close()
+        cable.close()
+
+
+def test_serve_hardware_refuses_a_bad_config_in_one_line(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "hw.toml"
+    cfg.write_text('[arm]\nhots = "x"\n[cable]\n')
+    r = subprocess.run(
+        [sys.executable, "-m", "workstation.cli", "serve", "--hardware", str(cfg), "--api-port", "0"],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        f"error: hardware config {cfg}: [arm] unknown key 'hots' (did you mean 'host'?)"
+    ], r.stderr
