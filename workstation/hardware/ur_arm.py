@@ -36,9 +36,11 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import socket
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -119,6 +121,12 @@ class UrArmConfig:
         connect_timeout_s: bound on the reachability probe and the dashboard connect [s] (> 0).
         q_tolerance_rad: the largest |actual_q − model q| per joint that still allows enabling
             motion, and the largest jump of the first servoJ target from actual_q [rad] (> 0).
+        rt_priority: if > 0, ur_rtde's receive threads run under SCHED_FIFO at this priority
+            (1–99): ``connect()`` raises the calling thread's policy while it constructs the
+            interfaces, whose threads inherit it, then restores it. Needs CAP_SYS_NICE; without
+            it the driver carries on at normal priority (``rt_active`` says which). On a loaded
+            PC a normal-priority receive thread can fall several periods behind, which the
+            staleness check then reports as a fault.
     """
 
     host: str
@@ -129,6 +137,7 @@ class UrArmConfig:
     stale_periods: int = 2
     connect_timeout_s: float = 5.0
     q_tolerance_rad: float = 0.01
+    rt_priority: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.host, str) or not self.host.strip():
@@ -147,6 +156,9 @@ class UrArmConfig:
             raise ValueError(f"connect_timeout_s must be a positive number of seconds, got {self.connect_timeout_s!r}")
         if not (math.isfinite(self.q_tolerance_rad) and self.q_tolerance_rad > 0):
             raise ValueError(f"q_tolerance_rad must be a positive angle [rad], got {self.q_tolerance_rad!r}")
+        rt = self.rt_priority
+        if isinstance(rt, bool) or not isinstance(rt, int) or not 0 <= rt <= 99:
+            raise ValueError(f"rt_priority must be an integer in 0..99 (0 = off), got {self.rt_priority!r}")
 
     @property
     def period_s(self) -> float:
@@ -240,8 +252,10 @@ class UrRtdeArm:
         self._keepalive_stop = threading.Event()
         self.commands_sent = 0
         """servoJ commands handed to ur_rtde since construction."""
+        self.rt_active = False
+        """Whether ur_rtde's receive threads got SCHED_FIFO at the last connect."""
         self.controller_version = ""
-        """The dashboard's ``PolyscopeVersion`` reply, once connected."""
+        """The PolyScope version the dashboard reports (e.g. "5.11.0.108249"), once connected."""
 
     # ---- connection -------------------------------------------------------------------------
     def connect(self) -> None:
@@ -306,9 +320,10 @@ class UrRtdeArm:
             if cfg.rate_hz == 500 and major < 5:
                 self._teardown()
                 return f"rate 500 Hz needs an e-Series controller (software ≥ 5); the controller runs {version}"
-            self._rtde_r = recv_mod.RTDEReceiveInterface(cfg.host, float(cfg.rate_hz), RECEIVE_VARIABLES)
             flags = ctrl_mod.RTDEControlInterface.FLAG_UPLOAD_SCRIPT | ctrl_mod.RTDEControlInterface.FLAG_NO_EXT_FT
-            self._rtde_c = ctrl_mod.RTDEControlInterface(cfg.host, float(cfg.rate_hz), flags)
+            with self._inherited_rt_priority():
+                self._rtde_r = recv_mod.RTDEReceiveInterface(cfg.host, float(cfg.rate_hz), RECEIVE_VARIABLES)
+                self._rtde_c = ctrl_mod.RTDEControlInterface(cfg.host, float(cfg.rate_hz), flags)
             if not self._rtde_c.setWatchdog(float(cfg.watchdog_min_hz)):
                 self._teardown()
                 return "the robot refused setWatchdog (control script not running?)"
@@ -319,6 +334,25 @@ class UrRtdeArm:
             self._last_ts = None
             self._offset_s = None
         return ""
+
+    @contextlib.contextmanager
+    def _inherited_rt_priority(self) -> Iterator[None]:
+        """SCHED_FIFO at ``rt_priority`` for the calling thread while the block runs (threads it starts keep it)."""
+        self.rt_active = False
+        prev: tuple[int, Any] | None = None
+        if self.config.rt_priority > 0:
+            try:
+                prev = (os.sched_getscheduler(0), os.sched_getparam(0))
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.config.rt_priority))
+                self.rt_active = True
+            except (AttributeError, OSError):
+                prev = None
+        try:
+            yield
+        finally:
+            if prev is not None:
+                with contextlib.suppress(OSError):
+                    os.sched_setscheduler(0, prev[0], prev[1])
 
     def _modules(self) -> tuple[Any, Any, Any]:
         ctrl, recv, dash = self._mods
@@ -461,7 +495,7 @@ class UrRtdeArm:
                 )
                 c.kickWatchdog()
             except (RuntimeError, OSError, ValueError) as exc:
-                self._set_fault(f"servoJ failed: {exc}", link_lost=True)
+                self._set_fault(f"link to the robot lost (servoJ failed: {exc})", link_lost=True)
                 return
             if not ok:
                 self._set_fault("the robot refused servoJ (control script not running)")

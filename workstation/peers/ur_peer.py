@@ -43,7 +43,9 @@ Peer-only dashboard commands (not part of the real dashboard; for tests and demo
 Counters: ``servoj_packets`` (servoJ input packages received), ``gaps`` (inter-arrival intervals
 longer than 1.5 periods while servoing) and ``missed_periods`` (the periods those gaps skipped),
 ``max_interarrival_s``, ``watchdog_stops``, ``protective_stops``, ``scripts_uploaded``,
-``commands`` (per id). The trajectory holds, per tick while a program runs, ``t`` (the peer's
+``commands`` (per id), ``input_packages`` (per "recipe:command"), ``late_ticks`` (ticks that
+started more than a period late) and ``max_tick_late_s``, ``tick_sched_fifo`` (whether the tick
+thread got SCHED_FIFO). The trajectory holds, per tick while a program runs, ``t`` (the peer's
 ``time.monotonic()`` [s]), ``q`` [rad] and ``seq`` (the number of the servoJ package applied,
 0-based; -1 before the first). Its ``servoj`` list holds per package ``t`` (arrival, monotonic
 [s]), ``q`` [rad] and ``dt`` [s]. Both are capped at ``--max-trajectory`` rows.
@@ -55,6 +57,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import signal
 import socket
 import struct
@@ -356,6 +359,7 @@ class UrPeer:
         self.conns: list[_Conn] = []
         self._servers: list[socket.socket] = []
         self._threads: list[threading.Thread] = []
+        self.tick_sched_fifo = False
         self.reset_stats()
 
     # ---- counters ---------------------------------------------------------------------------
@@ -375,6 +379,9 @@ class UrPeer:
                 "commands": {},
                 "unknown_commands": {},
                 "dropped_packages": 0,
+                "max_tick_late_s": 0.0,
+                "late_ticks": 0,
+                "tick_sched_fifo": self.tick_sched_fifo,
                 "input_packages": {},
                 "rtde_connections": 0,
             }
@@ -396,9 +403,11 @@ class UrPeer:
 
     def dump(self) -> dict[str, Any]:
         out = self.snapshot_stats()
-        with self.lock:
-            out["trajectory"] = [{"t": t, "q": q, "seq": s} for t, q, s in self.trajectory]
-            out["servoj"] = [{"t": t, "q": q, "dt": dt} for t, q, dt in self.servoj_log]
+        with self.lock:  # copy quickly; build the dicts without holding up the controller tick
+            traj = list(self.trajectory)
+            servoj = list(self.servoj_log)
+        out["trajectory"] = [{"t": t, "q": q, "seq": s} for t, q, s in traj]
+        out["servoj"] = [{"t": t, "q": q, "dt": dt} for t, q, dt in servoj]
         return out
 
     def log(self, msg: str) -> None:
@@ -578,6 +587,10 @@ class UrPeer:
 
     # ---- controller tick --------------------------------------------------------------------
     def _tick_loop(self) -> None:
+        """The controller tick at ``rate_hz`` (SCHED_FIFO if the OS allows it; see ``stats``)."""
+        self.tick_sched_fifo = os.sched_getscheduler(0) == os.SCHED_FIFO or _try_sched_fifo(20)
+        with self.lock:
+            self.stats["tick_sched_fifo"] = self.tick_sched_fifo
         tick = 0
         next_t = time.monotonic()
         while not self.stop_event.is_set():
@@ -585,8 +598,13 @@ class UrPeer:
             delay = next_t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -self.period_s:  # fell behind (machine busy): do not try to catch up
-                next_t = time.monotonic()
+            late = time.monotonic() - next_t
+            if late > self.stats["max_tick_late_s"]:
+                self.stats["max_tick_late_s"] = late
+            if late > self.period_s:
+                self.stats["late_ticks"] += 1
+                if late > 5 * self.period_s:  # fell far behind (machine busy): do not try to catch up
+                    next_t = time.monotonic()
             tick += 1
             with self.lock:
                 now = time.monotonic()
@@ -855,6 +873,15 @@ class UrPeer:
                     json.dump(self.dump(), f)
 
 
+def _try_sched_fifo(priority: int) -> bool:
+    """Put the calling thread under SCHED_FIFO at ``priority``; False where not permitted."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError):
+        return False
+    return True
+
+
 def _pack_recipe(recipe: _Recipe, values: dict[str, Any]) -> bytes:
     parts = [struct.pack(">B", recipe.rid)]
     for name, typ in zip(recipe.names, recipe.types, strict=True):
@@ -945,6 +972,10 @@ def main(argv: list[str]) -> int:
         verbose=args.verbose,
         save_script=args.save_script,
     )
+    sys.setswitchinterval(0.0002)  # hand the GIL to a waking tick/socket thread quickly (default 5 ms)
+    # All threads (they inherit it) under SCHED_FIFO where permitted, so that a busy machine delays
+    # neither the controller tick nor the reading of inputs (a late reader would trip the watchdog).
+    fifo = _try_sched_fifo(20)
     peer = UrPeer(cfg)
     try:
         peer.start()
@@ -958,6 +989,6 @@ def main(argv: list[str]) -> int:
 
     signal.signal(signal.SIGTERM, _term)
     signal.signal(signal.SIGINT, _term)
-    print(f"ready {cfg.host} {cfg.controller} {cfg.rate_hz:g} Hz", flush=True)
+    print(f"ready {cfg.host} {cfg.controller} {cfg.rate_hz:g} Hz{' SCHED_FIFO' if fifo else ''}", flush=True)
     peer.serve_forever()
     return 0
