@@ -150,3 +150,26 @@ def test_killed_peer_is_a_fault_within_the_status_timeout(make_peer, drivers) ->
     assert "no status" in st.fault
     drv.command(0.005)  # never raises on a dead link
     assert drv.state().link is LinkState.FAULT
+
+
+def test_unplugged_peer_is_a_fault_and_reset_recovers_once_it_is_back(make_peer, drivers) -> None:
+    peer = make_peer(initial_position=-200)
+    drv = CanopenCable(peer.config(status_timeout_s=0.2, connect_timeout_s=1.0, sdo_timeout_s=0.2))
+    drivers.append(drv)
+    drv.connect()
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    wait_until(lambda: (drv.command(0.001), abs(drv.state().position_m - 0.001) < 1e-7)[1], 2.0, "1 mm")
+    peer.proc.send_signal(signal.SIGUSR2)  # peer-only hook: silent, as if unplugged (state kept)
+    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and s, 2.0, "FAULT when unplugged")
+    assert "no status" in st.fault
+    t0 = time.monotonic()
+    drv.reset()  # still unplugged: reconnecting fails, within the connect timeout
+    assert time.monotonic() - t0 < 1.0 + 0.2 + 0.5
+    assert drv.state().link is LinkState.FAULT and "connect failed" in drv.state().fault
+    peer.proc.send_signal(signal.SIGUSR2)  # plugged in again
+    drv.reset()
+    st = drv.state()
+    assert st.link is LinkState.READY, st.fault
+    assert drv.offset_counts == -200  # the drive kept running: the zero is kept
+    assert abs(st.position_m - 0.001) < 1e-7
+    wait_until(lambda: (drv.command(0.002), abs(drv.state().position_m - 0.002) < 1e-7)[1], 2.0, "2 mm")

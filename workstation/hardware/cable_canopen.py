@@ -104,7 +104,9 @@ class CableConfig:
         max_accel_m_s2: drive profile acceleration and deceleration [m/s²].
         position_mode: "auto" (CSP if the drive offers it, else PP), "csp" or "pp".
         zero: "current" (position at enable = 0) or "homing" (CiA 402 homing, ``homing_method``).
-        homing_method: CiA 402 homing method (0x6098), e.g. 37 / 35 current position, 17/18 limit switch.
+        homing_method: CiA 402 homing method (0x6098): 37 "current position" (CiA 402-2; an EPOS2
+            numbers it 35), 17/18 negative/positive limit switch, -3/-4 mechanical limit (Maxon).
+            The peer models 35 and 37 only.
         homing_timeout_s: how long homing may take [s].
         tpdo_event_timer_ms: status TPDO event timer [ms], 1..65535.
         status_timeout_s: status older than this is a lost link (FAULT) [s]; must exceed the event timer.

@@ -409,7 +409,9 @@ class CablePeer:
             due = timer_s > 0 and now >= self._next_tpdo
             if due or sw != self._last_sw_sent:
                 if due:
-                    self._next_tpdo = max(self._next_tpdo + timer_s, now - timer_s)
+                    self._next_tpdo += timer_s
+                    if self._next_tpdo < now:  # fell behind (a stall): no burst, resume the period from now
+                        self._next_tpdo = now + timer_s
                 self._send_tpdo(pdo_map)
                 self._last_sw_sent = sw
 
