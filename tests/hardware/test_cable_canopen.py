@@ -170,6 +170,18 @@ def test_homing_zero_moves_the_drive_zero_to_the_home_position(make_peer, make_d
     assert peer.mode == 8  # back in the position mode after homing
 
 
+def test_status_on_sync_for_drives_without_an_event_timer(make_peer, make_driver) -> None:
+    peer = make_peer(supports_csp=False)
+    drv = make_driver(status_trigger="sync", tpdo_event_timer_ms=10)
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    assert peer.node is not None and peer.node.tpdo[1].trans_type == 1  # the drive sends on SYNC
+    wait_until(lambda: (drv.command(0.003), abs(drv.state().position_m - 0.003) < 1e-7)[1], 1.0, "3 mm")
+    assert drv._network is not None
+    drv._network.sync.stop()  # no SYNC, no status: the link goes stale
+    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and s, 2.0, "FAULT without SYNC")
+    assert "no status" in st.fault
+
+
 def test_connect_without_a_drive_is_a_fault_within_the_timeout(make_driver) -> None:
     t0 = time.monotonic()
     st = make_driver(connect_timeout_s=0.5, sdo_timeout_s=0.1).state()

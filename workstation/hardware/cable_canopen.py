@@ -14,7 +14,9 @@ set the heartbeat producer (0x1017) and wait for a heartbeat; NMT PRE-OPERATIONA
 supported drive modes (0x6502) and choose the position mode; map the PDOs over SDO
 
 - TPDO1: statusword 0x6041 + position actual 0x6064 + mode display 0x6061, transmission type 255
-  with an event timer (0x1800 sub 5; without it the master never sees a steady status);
+  with an event timer (0x1800 sub 5; without it the master never sees a steady status), or,
+  with ``status_trigger="sync"`` for drives without an event timer, type 1 on a SYNC the
+  driver produces;
 - RPDO1: controlword 0x6040 + target position 0x607A, transmission type 255;
 
 write the profile limits (0x607F/0x6081/0x6083/0x6084, in the drive's velocity unit); NMT
@@ -72,6 +74,7 @@ log = logging.getLogger(__name__)
 
 INTERFACES = ("socketcan", "pcan", "socketcand", "udp_multicast", "virtual")
 ZERO_METHODS = ("current", "homing")
+STATUS_TRIGGERS = ("event_timer", "sync")
 POSITION_MODES = ("auto", "csp", "pp")
 VELOCITY_UNITS = ("counts_per_s", "rpm")
 _INT32_MAX = 2**31 - 1
@@ -108,7 +111,10 @@ class CableConfig:
             numbers it 35), 17/18 negative/positive limit switch, -3/-4 mechanical limit (Maxon).
             The peer models 35 and 37 only.
         homing_timeout_s: how long homing may take [s].
-        tpdo_event_timer_ms: status TPDO event timer [ms], 1..65535.
+        tpdo_event_timer_ms: status period [ms], 1..65535: the TPDO event timer, or the SYNC period.
+        status_trigger: what sends the status TPDO: "event_timer" (transmission type 255 with the
+            event timer 0x1800 sub 5) or "sync" (transmission type 1; the driver produces SYNC every
+            ``tpdo_event_timer_ms``), for drives without an event timer.
         status_timeout_s: status older than this is a lost link (FAULT) [s]; must exceed the event timer.
             The default 0.25 s (12 event periods) is what a Python stack on a busy 2-core machine
             keeps without false alarms (gaps of 100–170 ms between status frames were seen here
@@ -140,6 +146,7 @@ class CableConfig:
     homing_method: int = 37
     homing_timeout_s: float = 10.0
     tpdo_event_timer_ms: int = 20
+    status_trigger: str = "event_timer"
     status_timeout_s: float = 0.25
     heartbeat_ms: int = 100
     heartbeat_timeout_s: float = 0.5
@@ -187,6 +194,8 @@ class CableConfig:
             positive(field)
         if self.position_mode not in POSITION_MODES:
             raise bad("position_mode", f"must be one of {', '.join(POSITION_MODES)}")
+        if self.status_trigger not in STATUS_TRIGGERS:
+            raise bad("status_trigger", f"must be one of {', '.join(STATUS_TRIGGERS)}")
         if self.zero not in ZERO_METHODS:
             raise bad("zero", f"must be one of {', '.join(ZERO_METHODS)}")
         if self.velocity_unit not in VELOCITY_UNITS:
@@ -458,6 +467,8 @@ class CanopenCable:
         with self._lock:
             self._stamp = 0.0
         node.nmt.state = "OPERATIONAL"
+        if cfg.status_trigger == "sync":
+            network.sync.start(cfg.tpdo_event_timer_ms / 1000.0)
         with self._lock:
             # A heartbeat already on its way may still say PRE-OPERATIONAL: trust them again later.
             self._nmt_state = c.NMT_OPERATIONAL
@@ -498,8 +509,10 @@ class CanopenCable:
         tpdo.add_variable(c.STATUSWORD)
         tpdo.add_variable(c.POSITION_ACTUAL)
         tpdo.add_variable(c.MODES_OF_OPERATION_DISPLAY)
-        tpdo.trans_type = 255
-        tpdo.event_timer = self.config.tpdo_event_timer_ms
+        if self.config.status_trigger == "sync":
+            tpdo.trans_type, tpdo.event_timer = 1, None  # on every SYNC; sub 5 left alone
+        else:
+            tpdo.trans_type, tpdo.event_timer = 255, self.config.tpdo_event_timer_ms
         tpdo.enabled = True
         tpdo.save()
         rpdo = node.rpdo[1]
@@ -753,6 +766,7 @@ class CanopenCable:
         network, self._network, self._node, self._rpdo = self._network, None, None, None
         if network is not None:
             try:
+                network.sync.stop()
                 network.disconnect()
             except Exception as exc:  # releasing a broken bus
                 log.warning("cable drive: disconnect: %s", exc)

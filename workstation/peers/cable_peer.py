@@ -12,7 +12,8 @@ plus a small drive model on a tick thread:
 - position following at a speed limit ``v = min(0x6081, 0x607F)`` [counts/s] (``0x607F`` alone
   in cyclic synchronous mode), no acceleration ramp; the software position limits ``0x607D``
   clamp every target;
-- the status TPDO sent on its event timer (``0x1800`` sub 5) and whenever the statusword changes.
+- the status TPDO sent on its event timer (``0x1800`` sub 5) and whenever the statusword changes
+  (transmission types 254/255), or on every n-th SYNC (types n = 1..240).
 
 **Peer-only test hooks** (a real drive has none of these): :meth:`CablePeer.inject_fault`
 (FAULT with an error code in ``0x603F`` and an EMCY), :meth:`CablePeer.set_silent` (the node
@@ -37,6 +38,8 @@ import canopen
 from canopen.objectdictionary import ODVariable
 
 from workstation.hardware import cia402 as c
+
+SYNC_COB_ID = 0x80
 
 
 class _PeerNetwork(canopen.Network):
@@ -136,6 +139,7 @@ class CablePeer:
         self._max_speed = 0.0
         self._last_sw_sent: int | None = None
         self._next_tpdo = 0.0
+        self._sync_count = 0
 
     # ----------------------------------------------------------------------------- lifecycle
     def start(self) -> CablePeer:
@@ -153,6 +157,7 @@ class CablePeer:
         node.add_read_callback(self._on_read)
         node.add_write_callback(self._on_write)
         network.add_node(node)
+        network.subscribe(SYNC_COB_ID, self._on_sync)
         self._network, self.node = network, node
         node.nmt.state = "INITIALISING"  # sends the boot-up message
         node.nmt.state = "PRE-OPERATIONAL"  # starts the heartbeat producer (0x1017)
@@ -415,6 +420,16 @@ class CablePeer:
                 self._send_tpdo(pdo_map)
                 self._last_sw_sent = sw
 
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """SYNC (notifier thread): send the TPDOs of transmission type n = 1..240 on every n-th SYNC."""
+        if self.node is None or self.node.nmt.state != "OPERATIONAL" or self._pdo_dirty:
+            return
+        self._sync_count += 1
+        for pdo_map in self.node.tpdo.map.values():  # type: ignore[union-attr]
+            n = pdo_map.trans_type
+            if pdo_map.enabled and n is not None and 1 <= n <= 240 and self._sync_count % n == 0:
+                self._send_tpdo(pdo_map)
+
     def _move_locked(self, now: float, dt: float) -> None:
         if self._homing is not None and now >= self._homing:
             self._homing = None
@@ -435,10 +450,11 @@ class CablePeer:
             self._max_speed = max(self._max_speed, min(self._speed, vmax))
 
     def _send_tpdo(self, pdo_map: Any) -> None:
-        for var in pdo_map:
-            value = self._on_read(var.index, var.subindex, var.od)
-            var.raw = value if value is not None else self._get(var.index, var.subindex)
-        pdo_map.transmit()
+        with self._lock:  # the tick thread and SYNC (notifier thread) both send
+            for var in pdo_map:
+                value = self._on_read(var.index, var.subindex, var.od)
+                var.raw = value if value is not None else self._get(var.index, var.subindex)
+            pdo_map.transmit()
 
 
 def build_parser() -> argparse.ArgumentParser:
