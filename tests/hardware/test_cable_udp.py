@@ -173,3 +173,16 @@ def test_unplugged_peer_is_a_fault_and_reset_recovers_once_it_is_back(make_peer,
     assert drv.offset_counts == -200  # the drive kept running: the zero is kept
     assert abs(st.position_m - 0.001) < 1e-7
     wait_until(lambda: (drv.command(0.002), abs(drv.state().position_m - 0.002) < 1e-7)[1], 2.0, "2 mm")
+
+
+def test_fault_after_option_faults_the_peer_with_the_given_code(make_peer, drivers) -> None:
+    peer = make_peer("--fault-after", "1.0", "--fault-code", "0x2310")
+    drv = CanopenCable(peer.config())
+    drivers.append(drv)
+    drv.connect()
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and s, 5.0, "the timed fault")
+    wait_until(lambda: "0x2310" in drv.state().fault, 1.0, "the error code")
+    assert "overcurrent" in drv.state().fault, st
+    drv.reset()
+    assert drv.state().link is LinkState.READY, drv.state().fault
