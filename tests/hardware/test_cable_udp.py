@@ -176,7 +176,7 @@ def test_unplugged_peer_is_a_fault_and_reset_recovers_once_it_is_back(make_peer,
 
 
 def test_fault_after_option_faults_the_peer_with_the_given_code(make_peer, drivers) -> None:
-    peer = make_peer("--fault-after", "1.0", "--fault-code", "0x2310")
+    peer = make_peer("--fault-after", "2.0", "--fault-code", "0x2310")  # after connect (< 1 s)
     drv = CanopenCable(peer.config())
     drivers.append(drv)
     drv.connect()
