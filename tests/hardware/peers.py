@@ -94,6 +94,7 @@ host = "{host}"
 lookahead_time_s = 0.03
 gain = 1000
 connect_timeout_s = 5.0
+rt_priority = 30  # ur_rtde's receive threads under SCHED_FIFO: on time on a busy machine
 
 [cable]
 interface = "udp_multicast"
