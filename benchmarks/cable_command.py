@@ -18,6 +18,7 @@ The figure to compare with the budget of ``docs/architecture.md``: driver comman
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import platform
@@ -39,13 +40,16 @@ def _noop(position_m: float) -> None:
     """The noise floor: a Python call that does nothing, timed the same way."""
 
 
-def measure(n_calls: int, rate_hz: float, drv: CanopenCable) -> tuple[np.ndarray, np.ndarray]:
-    """Per-call time of ``command()`` and of a no-op call right after it [µs], at ``rate_hz``."""
+def measure(n_calls: int, rate_hz: float, drv: CanopenCable) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-call time of ``command()`` and of a no-op call right after it [µs], at ``rate_hz``, and
+    whether the link was up (READY/MOVING) before the call (a FAULT link returns at once)."""
     period = 1.0 / rate_hz if rate_hz > 0 else 0.0
     t, t0 = np.empty(n_calls), np.empty(n_calls)
+    live = np.zeros(n_calls, dtype=bool)
     next_t = time.perf_counter()
     for k in range(n_calls):
         q = 0.0045 + 0.004 * math.sin(2 * math.pi * 0.5 * k * max(period, 0.002))
+        live[k] = drv.state().link in (LinkState.READY, LinkState.MOVING)
         a = time.perf_counter()
         drv.command(q)
         b = time.perf_counter()
@@ -58,7 +62,7 @@ def measure(n_calls: int, rate_hz: float, drv: CanopenCable) -> tuple[np.ndarray
                 time.sleep(rest)
             while time.perf_counter() < next_t:
                 pass
-    return t * 1e6, t0 * 1e6
+    return t * 1e6, t0 * 1e6, live
 
 
 def main() -> None:
@@ -80,13 +84,15 @@ def main() -> None:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
         assert proc.stdout is not None
         proc.stdout.readline()  # "cable peer ready ..."
-    drv = CanopenCable(CableConfig(interface=args.interface, channel=channel, port=port, node_id=1, max_speed_m_s=0.02))
+    # Tolerant link timeouts: this measures command(), not how busy the machine is.
+    cfg = CableConfig(interface=args.interface, channel=channel, port=port, node_id=1, max_speed_m_s=0.02)
+    drv = CanopenCable(dataclasses.replace(cfg, status_timeout_s=2.0, heartbeat_timeout_s=3.0))
     try:
         drv.connect()
         st = drv.state()
         if st.link is not LinkState.READY:
             raise RuntimeError(f"driver not ready: {st.fault}")
-        t_us, t0_us = measure(args.calls, args.rate, drv)
+        t_us, t0_us, live = measure(args.calls, args.rate, drv)
         time.sleep(0.05)
         st = drv.state()
     finally:
@@ -103,7 +109,9 @@ def main() -> None:
     print(
         f"{'':24s} {'median':>8s} {'p99':>8s} {'max':>8s}  [µs]   (load average {load:.1f} on {os.cpu_count()} cores)"
     )
-    for name, x in (("CanopenCable.command()", t_us), ("no-op call (noise floor)", t0_us)):
+    if not live.all():
+        print(f"the link was down for {np.count_nonzero(~live)} of the calls: they are left out")
+    for name, x in (("CanopenCable.command()", t_us[live]), ("no-op call (noise floor)", t0_us[live])):
         print(f"{name:24s} {np.median(x):8.2f} {np.percentile(x, 99):8.2f} {x.max():8.1f}")
     print(f"targets sent {drv.sent_targets}; link at the end: {st.link.value} {st.fault}")
 
