@@ -48,9 +48,11 @@ rounding is normal and the clamped value is safe; ``clamped_commands`` counts th
 non-finite target is never sent: it latches FAULT and halts the drive.
 
 Threads: the python-can notifier (status frames, heartbeats, EMCY), a sender thread
-(``command()`` only leaves the latest target in a one-slot mailbox that the sender polls, so it
-never waits for the bus nor makes a system call) and a
-supervisor (latches link faults, reads the error code 0x603F over SDO after a drive fault).
+(``command()`` only leaves the latest target in a one-slot mailbox that the sender polls every
+1 ms while streaming, so it never waits for the bus nor makes a system call) and a supervisor
+(every 10 ms: latches link faults, reads the error code 0x603F over SDO after a drive fault).
+``state()``, ``command()`` and ``hold()`` may be called from the loop's thread while the
+others run; ``connect()``, ``reset()`` and ``close()`` block and belong to one control thread.
 """
 
 from __future__ import annotations
@@ -327,7 +329,14 @@ class CanopenCable:
             self._slot = _HALT
 
     def reset(self) -> None:
-        """Clear a fault (blocks, ≤ ~2 s): fault reset on the drive, or reconnect after a lost link."""
+        """Clear a fault: fault reset on the drive, or reconnect after a lost link. Blocks.
+
+        With a live link: controlword 0x00 then 0x80 (rising edge of bit 7), then back to
+        OPERATION ENABLED (a few status periods, ≤ ~3 s). After a lost link (stale status or
+        heartbeat, a reboot, a failed send): a full reconnect, ≤ ``connect_timeout_s`` plus a few
+        SDO timeouts when the drive is still away. Call it where ``connect()`` is called, not
+        on the loop's thread; not concurrently with ``connect()``/``close()``.
+        """
         now = time.monotonic()
         with self._lock:
             self._check_locked(now)
