@@ -69,9 +69,21 @@ class Peer:
                 s.close()
 
 
-def ur_peer(host: str, q0: Sequence[float], controller: str = "cb3") -> Peer:
+def ur_peer(host: str, q0: Sequence[float], controller: str = "e-series") -> Peer:
     q = ",".join(f"{v:.12g}" for v in q0)
     return Peer(["ur", "--host", host, "--controller", controller, "--q0", q], "ready")
+
+
+def ur_stats(host: str) -> dict[str, object]:
+    """The UR peer's counters (peer-only dashboard command ``peer stats``)."""
+    import json
+
+    with socket.create_connection((host, 29999), timeout=5) as dash:
+        f = dash.makefile("rwb")
+        f.readline()  # welcome line
+        f.write(b"peer stats\n")
+        f.flush()
+        return dict(json.loads(f.readline()))
 
 
 def cable_peer(group: str, port: int, node_id: int = 7) -> Peer:
@@ -95,6 +107,8 @@ lookahead_time_s = 0.03
 gain = 1000
 connect_timeout_s = 5.0
 rt_priority = 30  # ur_rtde's receive threads under SCHED_FIFO: on time on a busy machine
+stale_periods = 10  # 20 ms at 500 Hz: RTDE gaps of 5 ms are common on a loaded 2-core test machine;
+                    # a killed peer is still seen at once (the connection closes)
 
 [cable]
 interface = "udp_multicast"
@@ -102,7 +116,7 @@ channel = "{group}"
 port = {port}
 node_id = {node_id}
 max_speed_m_s = 0.02
-tpdo_event_timer_ms = 8  # status every control period (125 Hz): the measured cable lags less
+tpdo_event_timer_ms = 4  # status every other control period at 500 Hz: the measured cable lags less
 status_timeout_s = 0.5
 heartbeat_timeout_s = 1.0
 """

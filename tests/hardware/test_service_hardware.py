@@ -8,6 +8,7 @@ from __future__ import annotations
 import itertools
 import json
 import signal
+import time
 import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,13 +17,22 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.hardware.peers import Peer, cable_peer, free_port, hardware_toml, unique_endpoints, ur_peer, wait_until
+from tests.hardware.peers import (
+    Peer,
+    cable_peer,
+    free_port,
+    hardware_toml,
+    unique_endpoints,
+    ur_peer,
+    ur_stats,
+    wait_until,
+)
 from workstation.hardware.config import load_hardware_config
 from workstation.scene.anatomy import DEFAULT_ANATOMY
 from workstation.service.control_service import ControlService, ServiceError, docked_q
 from workstation.service.loop_process import ControlProcess
 
-RATE = 125.0
+RATE = 500.0
 _RIGS = itertools.count()
 A = "tester"
 
@@ -125,8 +135,18 @@ def test_a_rest_path_is_followed_on_the_peers_like_in_simulation(rig: Rig) -> No
         speed = 0.005
         posted = _call(f"{base}/paths", token, "POST", {"points_m": points, "speed_m_s": speed, "closed": True})
         start = svc.snapshot().seq
-        wait_until(lambda: _call(f"{base}/paths/{posted['id']}", token)["state"] == "done", 30, "the path done")
+        ended = wait_until(
+            lambda: (p := _call(f"{base}/paths/{posted['id']}", token))["state"] in ("done", "stopped") and p,
+            30,
+            "the path's end",
+        )
         seen = svc.snapshots_since(start)
+        faults = sorted({s.fault for s in seen if s.fault})
+        periods = [s.period_s for s in seen]
+        assert ended["state"] == "done", (
+            f"the path stopped at {ended['fraction']:.0%}: {faults}; loop period max {max(periods) * 1e3:.1f} ms; "
+            f"arm peer: {ur_stats(rig.host)}"
+        )
     finally:
         api.stop()
     on_path = [s for s in seen if s.path_id == posted["id"] and s.mode == "path"]
@@ -147,11 +167,12 @@ def test_a_killed_arm_peer_stops_motion_and_blocks_enabling(rig: Rig) -> None:
     svc = rig.svc
     _start_moving(svc)
     before = svc.snapshot().seq
+    t_kill = time.time()
     rig.ur.kill()
     faulted = wait_until(
         lambda: next((s for s in svc.snapshots_since(before) if s.fault), None), 5, "the fault to show"
     )
-    after_kill = [s for s in svc.snapshots_since(before) if s.seq <= faulted.seq]
+    after_kill = [s for s in svc.snapshots_since(before) if s.seq <= faulted.seq and s.wall_s > t_kill]
     print(f"\nkilled → fault shown after {len(after_kill)} periods: {faulted.fault}")
     assert not faulted.enabled and faulted.mode == "fault" and faulted.arm_link == "fault"
     with pytest.raises(ServiceError, match="cannot enable motion: arm"):
@@ -164,10 +185,13 @@ def test_a_cable_fault_holds_the_arm_and_reset_recovers(rig: Rig) -> None:
     rig.cable.signal(signal.SIGUSR1)  # peer-only hook: the drive faults
     faulted = wait_until(lambda: (s := svc.snapshot()).fault and s, 5, "the cable fault")
     assert not faulted.enabled and faulted.cable_link == "fault"
-    q_hold = np.array(svc.snapshot().q[:6])
-    wait_until(lambda: len(svc.snapshots_since(faulted.seq)) > 25, 5, "a few periods")
-    for s in svc.snapshots_since(faulted.seq + 3):  # the arm stays where it stopped
-        np.testing.assert_allclose(s.q[:6], q_hold, atol=1e-6)
+    # Nothing more is commanded: the arm settles on its last servo target (servoStop) and stays.
+    wait_until(lambda: len(svc.snapshots_since(faulted.seq)) > int(0.3 * RATE), 5, "0.3 s")
+    settled, sent = svc.snapshot(), ur_stats(rig.host)["servoj_packets"]
+    wait_until(lambda: len(svc.snapshots_since(settled.seq)) > 25, 5, "25 more periods")
+    assert ur_stats(rig.host)["servoj_packets"] == sent  # the arm peer got no servoJ since
+    for s in svc.snapshots_since(settled.seq):
+        np.testing.assert_allclose(s.q[:6], settled.q[:6], atol=1e-9)
     with pytest.raises(ServiceError, match="cannot enable motion: cable"):
         svc.enable(A)
     svc.reset_estop(A)  # the operator's reset: fault reset on the drive
