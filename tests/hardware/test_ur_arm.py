@@ -165,6 +165,7 @@ def test_connect_reads_the_peers_initial_q(ur_peers: Any, arms: Any) -> None:
     np.testing.assert_array_equal(s.q_rad, np.array(Q0))
     assert (s.robot_mode, s.safety_mode) == ("running", "normal")
     assert arm.controller_version.startswith("5.11.")
+    assert arm.nodelay_sockets == 2  # both RTDE connections (Linux)
     assert enable_refusal(s, np.array(Q0), arm.config.q_tolerance_rad) is None
     st = peer.stats()
     assert st["scripts_uploaded"] == 1 and st["runtime_state"] == 2
@@ -182,6 +183,7 @@ def test_servoj_stream_is_followed_within_one_period(ur_peers: Any, arms: Any, t
     assert wait_until(lambda: peer.stats()["trajectory_rows"] > 0, 1.0)
     d = peer.dump(tmp_path / "peer.json")
     assert d["servoj_packets"] == len(targets) == arm.commands_sent
+    assert d["servoj_unseen"] == 0  # no register write hides a servoJ from the script
     got = np.array([p["q"] for p in d["servoj"]])
     np.testing.assert_array_equal(got, targets)  # the values made it through RTDE unchanged, in order
     assert {p["dt"] for p in d["servoj"]} == {period}

@@ -25,8 +25,15 @@ controller's ``timestamp`` [s] plus the smallest observed offset ``monotonic() �
 (allowed to grow by ``OFFSET_DRIFT`` s/s for clock drift), so it does not depend on how often
 ``state()`` is polled. ``stamp_s`` of the returned state is that estimate.
 
-Measured against the peer (``workstation peers ur``): ``servoJ`` + ``kickWatchdog`` cost ~15–30 µs
-median; after the peer dies, ``isConnected()`` turns False within one period, while ur_rtde's
+TCP_NODELAY: ur_rtde 1.6.5 leaves Nagle's algorithm on for its RTDE sockets, so a servoJ
+package waits in the kernel until the controller's next data package acknowledges the previous
+one — up to one period of extra latency (measured against the peer: send → arrival median
+1.8 ms at 500 Hz with Nagle, 0.3 ms without). ``connect()`` therefore sets TCP_NODELAY on the
+process's TCP sockets connected to the controller's port 30004 (found through /proc/self/fd:
+Linux only; elsewhere ``nodelay_sockets`` stays 0 and the latency remains).
+
+Measured against the peer (``workstation peers ur``): ``command()`` costs ~20–40 µs median
+(busy 2-core machine); after the peer dies, ``isConnected()`` turns False within one period, while ur_rtde's
 ``servoJ`` would try to reconnect inside the call (blocking, holding the GIL) and afterwards
 returns True on a dead link — so ``command()`` checks ``isConnected()`` first and never trusts
 ``servoJ``'s return value alone.
@@ -204,6 +211,33 @@ def _probe(host: str, port: int, timeout_s: float) -> str | None:
         return f"cannot reach {host}:{port} ({exc})"
 
 
+def _set_tcp_nodelay(host: str, port: int) -> int:
+    """Set TCP_NODELAY on this process's TCP sockets connected to host:port; how many (Linux)."""
+    try:
+        addrs = {ai[4][0] for ai in socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_STREAM)}
+        fds = [int(f) for f in os.listdir("/proc/self/fd")]
+    except OSError:
+        return 0
+    n = 0
+    for fd in fds:
+        try:
+            dup = os.dup(fd)
+        except OSError:
+            continue
+        try:
+            s = socket.socket(fileno=dup)  # takes ownership of dup
+        except OSError:
+            os.close(dup)
+            continue
+        with s, contextlib.suppress(OSError):
+            if s.family == socket.AF_INET and s.type == socket.SOCK_STREAM:
+                peer = s.getpeername()
+                if peer[1] == port and peer[0] in addrs:
+                    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                    n += 1
+    return n
+
+
 def _major_version(polyscope: str) -> int | None:
     """Major software version from a dashboard ``PolyscopeVersion`` reply ("URSoftware 5.11.0…")."""
     for word in polyscope.split():
@@ -252,8 +286,12 @@ class UrRtdeArm:
         self._keepalive_stop = threading.Event()
         self.commands_sent = 0
         """servoJ commands handed to ur_rtde since construction."""
+        self.keepalive_kicks = 0
+        """Watchdog kicks the keep-alive thread sent while READY."""
         self.rt_active = False
         """Whether ur_rtde's receive threads got SCHED_FIFO at the last connect."""
+        self.nodelay_sockets = 0
+        """How many of ur_rtde's RTDE sockets got TCP_NODELAY at the last connect (2 expected)."""
         self.controller_version = ""
         """The PolyScope version the dashboard reports (e.g. "5.11.0.108249"), once connected."""
 
@@ -268,18 +306,33 @@ class UrRtdeArm:
             self._fault = ""
             self._link_lost = False
         fault = self._open()
+        if not fault:
+            self._start_keepalive()  # the watchdog is set: kick it from now on (while READY)
+            fault = self._await_receive_stream()
         with self._lock:
+            self._first_target = True
             if fault:
                 self._fault = fault
                 self._link = LinkState.FAULT
             else:
                 self._link = LinkState.READY
-                self._first_target = True
+
+    def _await_receive_stream(self) -> str:
+        """Wait (≤ connect_timeout_s) until the receive stream is fresh and shows the script playing.
+
+        The control interface saw the script start on its own RTDE connection; the receive
+        interface's thread may be a package or two behind. "" when ready, else the last reason.
+        """
+        deadline = time.monotonic() + self.config.connect_timeout_s
+        while True:
+            with self._lock:
+                self._link = LinkState.READY  # lets the keep-alive kick meanwhile
                 why = self._refresh_locked(time.monotonic())
                 if why:
-                    self._set_fault(why)
-        if not fault:
-            self._start_keepalive()
+                    self._link = LinkState.CONNECTING
+            if not why or time.monotonic() > deadline:
+                return why
+            time.sleep(0.001)
 
     def _start_keepalive(self) -> None:
         self._keepalive_stop.clear()
@@ -291,13 +344,12 @@ class UrRtdeArm:
         """Kick the robot-side watchdog every two periods while the link is READY (connected, idle)."""
         interval = 2.0 * self.config.period_s
         while not self._keepalive_stop.wait(interval):
-            with self._lock:
-                c = self._rtde_c
-                if self._link != LinkState.READY or c is None:
+            with self._lock:  # no local reference to the interface: see _teardown
+                if self._link != LinkState.READY or self._rtde_c is None:
                     continue
                 with contextlib.suppress(RuntimeError, OSError):
-                    if c.isConnected():
-                        c.kickWatchdog()
+                    if self._rtde_c.isConnected() and self._rtde_c.kickWatchdog():
+                        self.keepalive_kicks += 1
 
     def _open(self) -> str:
         """Create the interfaces; "" on success, else the reason (everything opened is closed again)."""
@@ -330,6 +382,7 @@ class UrRtdeArm:
         except (RuntimeError, OSError, ValueError) as exc:
             self._teardown()
             return f"connect failed: {exc}"
+        self.nodelay_sockets = _set_tcp_nodelay(cfg.host, RTDE_PORT)
         with self._lock:
             self._last_ts = None
             self._offset_s = None
@@ -374,18 +427,21 @@ class UrRtdeArm:
         """Disconnect whatever is open, swallowing errors. Blocks ~1 s.
 
         The two RTDE interfaces are only dropped: their destructors disconnect (each sleeps
-        ~0.5 s, GIL held); an explicit ``disconnect()`` first would pay that twice.
+        ~0.5 s, GIL held); an explicit ``disconnect()`` first would pay that twice. Whoever drops
+        the last reference pays it, so the references are swapped out under the lock and dropped
+        here — and no other method keeps a local reference to an interface beyond the lock.
         """
         self._keepalive_stop.set()
         if self._keepalive is not None and self._keepalive is not threading.current_thread():
             self._keepalive.join(timeout=1.0)
         self._keepalive = None
-        if self._dash is not None:
+        with self._lock:
+            rtde_c, rtde_r, dash = self._rtde_c, self._rtde_r, self._dash
+            self._rtde_c = self._rtde_r = self._dash = None
+        if dash is not None:
             with contextlib.suppress(RuntimeError, OSError):
-                self._dash.disconnect()
-        self._dash = None
-        self._rtde_c = None  # destructor: disconnect
-        self._rtde_r = None
+                dash.disconnect()
+        del rtde_c, rtde_r, dash  # destructors: disconnect
 
     # ---- state ------------------------------------------------------------------------------
     def state(self) -> ArmState:
@@ -452,7 +508,13 @@ class UrRtdeArm:
 
     # ---- commands ---------------------------------------------------------------------------
     def command(self, q_rad: FloatArray) -> None:
-        """servoJ(q, 0, 0, dt = period, lookahead, gain) + kickWatchdog; never raises, ~20–40 µs.
+        """servoJ(q, 0, 0, dt = period, lookahead, gain); never raises, ~20–40 µs.
+
+        No ``kickWatchdog`` per command: each servoJ package writes ``input_int_register_0`` (= 11),
+        which is the register the robot's RTDE watchdog watches. A kick right after it would
+        overwrite that register with 0 within the same controller cycle, and ur_rtde's script reads
+        the servo registers only when it sees 11 — so most servoJ targets would never be applied
+        (the peer counts these as ``servoj_unseen``).
 
         Refused (link FAULT, nothing sent) when ``q_rad`` is not 6 finite numbers, or when it is
         the first target after connect / hold / reset and differs from ``actual_q`` by more than
@@ -476,9 +538,8 @@ class UrRtdeArm:
                 return
             if self._link not in (LinkState.READY, LinkState.MOVING):
                 return
-            c = self._rtde_c
-            try:
-                if c is None or not c.isConnected() or not self._rtde_r.isConnected():
+            try:  # no local reference to the interfaces: see _teardown
+                if self._rtde_c is None or not self._rtde_c.isConnected() or not self._rtde_r.isConnected():
                     self._set_fault("link to the robot lost (connection closed)", link_lost=True)
                     return
                 if self._first_target:
@@ -490,10 +551,9 @@ class UrRtdeArm:
                             " (seed the stream with actual_q)"
                         )
                         return
-                ok = c.servoJ(
+                ok = self._rtde_c.servoJ(
                     q.tolist(), 0.0, 0.0, self.config.period_s, self.config.lookahead_time_s, self.config.gain
                 )
-                c.kickWatchdog()
             except (RuntimeError, OSError, ValueError) as exc:
                 self._set_fault(f"link to the robot lost (servoJ failed: {exc})", link_lost=True)
                 return
@@ -508,12 +568,11 @@ class UrRtdeArm:
         """Stop streaming: servoStop (the arm decelerates and stays where it is). Blocks ~2 periods."""
         with self._lock:
             self._first_target = True
-            c = self._rtde_c
-            if c is None or self._link not in (LinkState.READY, LinkState.MOVING):
+            if self._rtde_c is None or self._link not in (LinkState.READY, LinkState.MOVING):
                 return
             try:
-                if c.isConnected():
-                    c.servoStop()
+                if self._rtde_c.isConnected():
+                    self._rtde_c.servoStop()
             except (RuntimeError, OSError) as exc:
                 self._set_fault(f"servoStop failed: {exc}")
                 return
@@ -579,11 +638,10 @@ class UrRtdeArm:
     def close(self) -> None:
         """servoStop + stopScript, then disconnect everything (safe in any state; blocks ~1.5 s)."""
         with self._lock:
-            c = self._rtde_c
             try:
-                if c is not None and c.isConnected():
-                    c.servoStop()
-                    c.stopScript()
+                if self._rtde_c is not None and self._rtde_c.isConnected():
+                    self._rtde_c.servoStop()
+                    self._rtde_c.stopScript()
             except (RuntimeError, OSError):
                 pass
         self._teardown()

@@ -16,10 +16,14 @@ What it emulates
   2 = done). Implemented commands: servoJ (11), servoStop (16), setWatchdog (35), the watchdog
   kick (the real-time commands need no handling), stop script (255). Other regular commands are
   acknowledged as done without any effect and counted in ``unknown_commands``.
-- **Servo model**: at each controller tick the joints jump to the latest servoJ target (so a
+- **Servo model**: as in the real script, a tick that sees ``input_int_register_0 == 11`` copies
+  the q registers into the servo target; the joints then jump to the target at that tick (so a
   target is reached at the first tick after it arrives, within one period), limited to
-  ``--max-joint-speed`` [rad/s] per joint. servoStop, a watchdog stop, a protective stop or the
-  program stopping freeze the joints where they are.
+  ``--max-joint-speed`` [rad/s] per joint. A servoJ whose command register was overwritten
+  before the next tick — by a newer servoJ (``servoj_superseded``) or by anything else, e.g. a
+  ``kickWatchdog`` (writes 0) sent right after it (``servoj_unseen``) — is never applied, as on
+  the real controller, where RTDE inputs are registers sampled once per cycle. servoStop, a
+  watchdog stop, a protective stop or the program stopping freeze the joints where they are.
 - **Watchdog** (``rtde_set_watchdog("input_int_register_0", f, "stop")``): once set, if no input
   package touches ``input_int_register_0`` for longer than ``1 / f`` [s], the program stops
   (runtime state STOPPED, the arm halts) and the event is recorded in ``watchdog_stops``.
@@ -40,15 +44,16 @@ Peer-only dashboard commands (not part of the real dashboard; for tests and demo
   ``dumped PATH``. ``--log PATH`` writes the same on exit (SIGTERM/SIGINT).
 - ``peer reset stats``: zero the counters and the trajectory.
 
-Counters: ``servoj_packets`` (servoJ input packages received), ``gaps`` (inter-arrival intervals
+Counters: ``servoj_packets`` (servoJ input packages received), ``servoj_superseded`` and
+``servoj_unseen`` (received but never applied, see above), ``gaps`` (inter-arrival intervals
 longer than 1.5 periods while servoing) and ``missed_periods`` (the periods those gaps skipped),
 ``max_interarrival_s``, ``watchdog_stops``, ``protective_stops``, ``scripts_uploaded``,
 ``commands`` (per id), ``input_packages`` (per "recipe:command"), ``late_ticks`` (ticks that
 started more than a period late) and ``max_tick_late_s``, ``tick_sched_fifo`` (whether the tick
 thread got SCHED_FIFO). The trajectory holds, per tick while a program runs, ``t`` (the peer's
 ``time.monotonic()`` [s]), ``q`` [rad] and ``seq`` (the number of the servoJ package applied,
-0-based; -1 before the first). Its ``servoj`` list holds per package ``t`` (arrival, monotonic
-[s]), ``q`` [rad] and ``dt`` [s]. Both are capped at ``--max-trajectory`` rows.
+0-based since the last ``peer reset stats``; -1 before the first). Its ``servoj`` list holds per
+package ``t`` (arrival, monotonic [s]), ``q`` [rad] and ``dt`` [s]. Both are capped at ``--max-trajectory`` rows.
 """
 
 from __future__ import annotations
@@ -237,13 +242,6 @@ def field_type(name: str, inputs: bool) -> str | None:
     return (INPUT_TYPES if inputs else OUTPUT_TYPES).get(name)
 
 
-def _pack_field(typ: str, value: Any) -> bytes:
-    fmt = ">" + TYPE_FORMATS[typ]
-    if typ.startswith("VECTOR"):
-        return struct.pack(fmt, *value)
-    return struct.pack(fmt, value)
-
-
 def _package(ptype: int, payload: bytes) -> bytes:
     return struct.pack(">HB", len(payload) + 3, ptype) + payload
 
@@ -254,6 +252,10 @@ class _Recipe:
     names: list[str]
     types: list[str]
     fmt: struct.Struct
+    sources: list[tuple[str, int]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.sources = [_field_source(n) for n in self.names]
 
 
 @dataclass
@@ -353,7 +355,6 @@ class UrPeer:
         self.executing_cmd = False
         self.servoing = False
         self.servo_target: list[float] | None = None
-        self.servo_seq = -1
         self.watchdog_hz = 0.0
         self.last_kick_s = 0.0
         self.conns: list[_Conn] = []
@@ -370,6 +371,8 @@ class UrPeer:
                 "version": ".".join(map(str, self.cfg.version)),
                 "rate_hz": self.cfg.rate_hz,
                 "servoj_packets": 0,
+                "servoj_superseded": 0,
+                "servoj_unseen": 0,
                 "gaps": 0,
                 "missed_periods": 0,
                 "max_interarrival_s": 0.0,
@@ -386,6 +389,9 @@ class UrPeer:
                 "rtde_connections": 0,
             }
             self.last_servoj_arrival_s: float | None = None
+            self.pending_servoj: int | None = None  # arrived, not yet applied by a tick
+            self.arrived_seq = -1  # number of the last servoJ package arrived (0-based)
+            self.servo_seq = -1  # number of the servoJ package the joints follow
             self.trajectory: list[tuple[float, list[float], int]] = []
             self.servoj_log: list[tuple[float, list[float], float]] = []
 
@@ -568,7 +574,7 @@ class UrPeer:
                 self._on_servoj(now)
 
     def _on_servoj(self, now: float) -> None:
-        """A servoJ package arrived (lock held): count it and set the servo target."""
+        """A servoJ package arrived (lock held): count it. The script applies it at its next tick."""
         st = self.stats
         if self.last_servoj_arrival_s is not None and self.servoing:
             gap = now - self.last_servoj_arrival_s
@@ -578,12 +584,21 @@ class UrPeer:
                 st["missed_periods"] += max(1, round(gap / self.period_s) - 1)
         self.last_servoj_arrival_s = now
         st["servoj_packets"] += 1
-        self.servo_seq += 1
-        target = [float(v) for v in self.in_double[0:6]]
-        self.servo_target = target
+        if self.pending_servoj is not None:
+            st["servoj_superseded"] += 1  # overwritten before a tick could apply it
+        self.arrived_seq += 1
+        self.pending_servoj = self.arrived_seq
         self.servoing = True
         if len(self.servoj_log) < self.cfg.max_trajectory:
-            self.servoj_log.append((now, target, float(self.in_double[8])))
+            self.servoj_log.append((now, [float(v) for v in self.in_double[0:6]], float(self.in_double[8])))
+
+    def _apply_servoj(self) -> None:
+        """The script's ``cmd == 11`` branch (lock held): the servo target := the q registers."""
+        self.servo_target = [float(v) for v in self.in_double[0:6]]
+        self.servoing = True
+        if self.pending_servoj is not None:
+            self.servo_seq = self.pending_servoj
+            self.pending_servoj = None
 
     # ---- controller tick --------------------------------------------------------------------
     def _tick_loop(self) -> None:
@@ -614,9 +629,8 @@ class UrPeer:
                     self.trajectory.append((now, list(self.q), self.servo_seq))
                 conns = [c for c in self.conns if c.started and c.output is not None and tick % c.divider == 0]
                 values = self._output_values(now)
-            for c in conns:
-                assert c.output is not None
-                data = _package(RTDE_DATA_PACKAGE, _pack_recipe(c.output, values))
+                packages = [(c, _package(RTDE_DATA_PACKAGE, _pack_recipe(c.output, values))) for c in conns if c.output]
+            for c, data in packages:
                 if not c.send(data, blocking=False):
                     with self.lock:
                         self.stats["dropped_packages"] += 1
@@ -631,8 +645,16 @@ class UrPeer:
             self._stop_program()
             return
         cmd = self.in_int[0]
+        if cmd != CMD_SERVOJ and self.pending_servoj is not None:
+            # like the real script, which reads the servo registers only when it sees cmd 11: a
+            # servoJ whose command register was overwritten (e.g. by a watchdog kick, which
+            # writes 0) before this tick is never applied
+            self.stats["servoj_unseen"] += 1
+            self.pending_servoj = None
         if cmd in REALTIME_COMMANDS:
             self._count(cmd)
+            if cmd == CMD_SERVOJ:
+                self._apply_servoj()
             self.out_int[0] = SCRIPT_READY
         elif cmd == CMD_NONE:
             self.executing_cmd = False
@@ -643,6 +665,7 @@ class UrPeer:
             if cmd == CMD_SERVO_STOP:
                 self.servoing = False
                 self.servo_target = None
+                self.pending_servoj = None
                 self.target_q = list(self.q)
             elif cmd == CMD_SET_WATCHDOG:
                 self.watchdog_hz = float(self.in_double[0])
@@ -683,6 +706,7 @@ class UrPeer:
         self.runtime_state = RUNTIME_STOPPED
         self.servoing = False
         self.servo_target = None
+        self.pending_servoj = None
         self.target_q = list(self.q)
         self.watchdog_hz = 0.0
         self.executing_cmd = False
@@ -723,11 +747,10 @@ class UrPeer:
             "target_speed_fraction": 1.0,
             "joint_mode": [253] * 6 if self.robot_mode == ROBOT_MODE_RUNNING else [236] * 6,
         }
-        for i in range(N_REGISTERS):
-            vals[f"output_int_register_{i}"] = self.out_int[i]
-            vals[f"output_double_register_{i}"] = self.out_double[i]
-            vals[f"input_int_register_{i}"] = self.in_int[i]
-            vals[f"input_double_register_{i}"] = self.in_double[i]
+        vals["out_int"] = self.out_int
+        vals["out_double"] = self.out_double
+        vals["in_int"] = self.in_int
+        vals["in_double"] = self.in_double
         return vals
 
     # ---- dashboard --------------------------------------------------------------------------
@@ -882,14 +905,34 @@ def _try_sched_fifo(priority: int) -> bool:
     return True
 
 
+_REGISTER_TABLES = (
+    ("output_int_register_", "out_int"),
+    ("output_double_register_", "out_double"),
+    ("input_int_register_", "in_int"),
+    ("input_double_register_", "in_double"),
+)
+
+
+def _field_source(name: str) -> tuple[str, int]:
+    """Where an output field's value comes from: (key in the values dict, index or -1)."""
+    for prefix, table in _REGISTER_TABLES:
+        if name.startswith(prefix):
+            return table, int(name[len(prefix) :])
+    return name, -1
+
+
 def _pack_recipe(recipe: _Recipe, values: dict[str, Any]) -> bytes:
-    parts = [struct.pack(">B", recipe.rid)]
-    for name, typ in zip(recipe.names, recipe.types, strict=True):
-        v = values.get(name)
-        if v is None:
-            v = [0] * int(TYPE_FORMATS[typ][0]) if typ.startswith("VECTOR") else 0
-        parts.append(_pack_field(typ, v))
-    return b"".join(parts)
+    """One output data payload: recipe id + the fields in recipe order (unmodelled fields are 0)."""
+    flat: list[Any] = [recipe.rid]
+    for (key, idx), typ in zip(recipe.sources, recipe.types, strict=True):
+        v = values.get(key)
+        if idx >= 0 and v is not None:
+            v = v[idx]
+        if typ.startswith("VECTOR"):
+            flat.extend(v if v is not None else [0] * int(TYPE_FORMATS[typ][0]))
+        else:
+            flat.append(v if v is not None else 0)
+    return recipe.fmt.pack(*flat)
 
 
 def _complete_program(buf: str) -> tuple[str | None, str]:
