@@ -182,6 +182,7 @@ def main() -> int:
             d = json.loads(path.read_text())
         if args.save:
             d["client_sent"] = sent[:n].tolist()
+            d["client_age"] = age[:n].tolist()
             d["client_t0"] = t0
             Path(args.save).write_text(json.dumps(d))
     finally:

@@ -32,11 +32,15 @@ one — up to one period of extra latency (measured against the peer: send → a
 process's TCP sockets connected to the controller's port 30004 (found through /proc/self/fd:
 Linux only; elsewhere ``nodelay_sockets`` stays 0 and the latency remains).
 
-Measured against the peer (``workstation peers ur``): ``command()`` costs ~20–40 µs median
-(busy 2-core machine); after the peer dies, ``isConnected()`` turns False within one period, while ur_rtde's
-``servoJ`` would try to reconnect inside the call (blocking, holding the GIL) and afterwards
-returns True on a dead link — so ``command()`` checks ``isConnected()`` first and never trusts
-``servoJ``'s return value alone.
+Measured against the peer (``workstation peers ur``, loopback, busy 2-core machine):
+``command()`` costs ~60 µs median, ~170 µs p99 (with TCP_NODELAY the kernel delivers the package
+to the local peer inside ``send``; ~35 µs without). After the peer dies, ``isConnected()`` turns
+False within about a period, while ur_rtde's ``servoJ`` would try to reconnect inside the call
+(blocking, holding the GIL) and afterwards returns True on a dead link — so ``command()`` checks
+``isConnected()`` first and never trusts ``servoJ``'s return value alone. The window between the
+peer's death and ur_rtde noticing remains: a servoJ sent in it tries that reconnect (on loopback
+it fails at once with "Timeout connecting to UR dashboard server"; across a network it can block
+for the connect timeout).
 """
 
 from __future__ import annotations
@@ -311,10 +315,12 @@ class UrRtdeArm:
             fault = self._await_receive_stream()
         with self._lock:
             self._first_target = True
+            self._link_lost = False
             if fault:
                 self._fault = fault
                 self._link = LinkState.FAULT
             else:
+                self._fault = ""  # a concurrent state() may have latched one while connecting
                 self._link = LinkState.READY
 
     def _await_receive_stream(self) -> str:
