@@ -40,14 +40,18 @@ def wait_until(pred: Any, timeout_s: float, poll_s: float = 0.0005) -> bool:
 
 
 def stream(arm: UrRtdeArm, targets: np.ndarray, period_s: float) -> list[float]:
-    """Send each row of ``targets`` (shape (N, 6)) one period apart; the send times [s, monotonic]."""
+    """Send each row of ``targets`` (shape (N, 6)) one period apart; the send times [s, monotonic].
+
+    After a stall of this thread it carries on from now instead of sending the missed rows in a
+    burst (a burst makes the targets jump faster than the peer's joint speed limit).
+    """
     sent = []
     next_t = time.monotonic()
     for q in targets:
         sent.append(time.monotonic())
         arm.command(q)
         arm.state()
-        next_t += period_s
+        next_t = max(next_t + period_s, time.monotonic() + 0.5 * period_s)
         time.sleep(max(0.0, next_t - time.monotonic()))
     return sent
 
@@ -182,7 +186,7 @@ def test_servoj_stream_is_followed_within_one_period(ur_peers: Any, arms: Any, t
     assert arm.state().link == LinkState.MOVING, (arm.state().fault, _timing(peer.stats()))
     assert wait_until(lambda: peer.stats()["trajectory_rows"] > 0, 1.0)
     d = peer.dump(tmp_path / "peer.json")
-    assert d["servoj_packets"] == len(targets) == arm.commands_sent
+    assert d["servoj_packets"] == arm.commands_sent == len(targets), _timing(d)
     assert d["servoj_unseen"] == 0  # no register write hides a servoJ from the script
     got = np.array([p["q"] for p in d["servoj"]])
     np.testing.assert_array_equal(got, targets)  # the values made it through RTDE unchanged, in order
@@ -272,7 +276,12 @@ def test_a_silent_peer_faults_after_stale_periods(ur_peers: Any, arms: Any) -> N
     peer = ur_peers("--q0", Q0_ARG)
     arm = arms(peer.host, stale_periods=2)
     arm.connect()
-    assert arm.state().link == LinkState.READY
+    # precondition, not the check: on a loaded test machine a 2-period gap can occur on its own
+    for _ in range(5):
+        if arm.state().link == LinkState.READY:
+            break
+        arm.reset()
+    assert arm.state().link == LinkState.READY, arm.state().fault
     peer.proc.send_signal(signal.SIGSTOP)  # the peer stops sending but keeps its sockets open
     try:
         assert wait_until(lambda: _proc_state(peer.proc.pid) == "T", 2.0)
@@ -413,3 +422,30 @@ def test_connect_to_nothing_faults_quickly(arms: Any) -> None:
     arm.command(np.array(Q0))  # safe in FAULT
     arm.hold()
     assert dataclasses.replace(s).link == LinkState.FAULT
+
+
+def test_hold_stops_servoing_and_streaming_resumes(ur_peers: Any, arms: Any) -> None:
+    peer = ur_peers("--q0", Q0_ARG)
+    arm = arms(peer.host)
+    arm.connect()
+    period = arm.config.period_s
+    targets = sine_targets(np.array(Q0), 100, period)
+    stream(arm, targets, period)
+    arm.hold()
+    assert arm.state().link == LinkState.READY, (arm.state().fault, _timing(peer.stats()))
+    st = peer.stats()
+    assert not st["servoing"] and st["commands"].get("16") == 1  # servoStop
+    kicks = arm.keepalive_kicks
+    assert wait_until(lambda: arm.keepalive_kicks > kicks + 10, 1.0)
+    assert peer.stats()["watchdog_stops"] == []
+    q_held = np.asarray(arm.state().q_rad)
+    np.testing.assert_allclose(q_held, peer.stats()["q"])
+    # stopped at one of the last targets (servoStop may overwrite the command register before the
+    # controller applied the very last servoJ — as on the real robot)
+    assert np.min(np.max(np.abs(targets[-4:] - q_held), axis=1)) < 1e-12
+    arm.command(q_held + 0.5)  # after hold the first target is checked against actual_q again
+    assert "seed the stream" in arm.state().fault
+    arm.reset()
+    stream(arm, sine_targets(q_held, 20, period, amp=0.01), period)
+    assert arm.state().link == LinkState.MOVING, arm.state().fault
+    assert peer.stats()["servoj_packets"] == len(targets) + 20 == arm.commands_sent

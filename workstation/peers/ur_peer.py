@@ -361,6 +361,7 @@ class UrPeer:
         self._servers: list[socket.socket] = []
         self._threads: list[threading.Thread] = []
         self.tick_sched_fifo = False
+        self.last_tick_s = time.monotonic()
         self.reset_stats()
 
     # ---- counters ---------------------------------------------------------------------------
@@ -624,7 +625,7 @@ class UrPeer:
             with self.lock:
                 now = time.monotonic()
                 self._script_step(now)
-                self._servo_step()
+                self._servo_step(now)
                 if self.program and len(self.trajectory) < self.cfg.max_trajectory:
                     self.trajectory.append((now, list(self.q), self.servo_seq))
                 conns = [c for c in self.conns if c.started and c.output is not None and tick % c.divider == 0]
@@ -683,21 +684,27 @@ class UrPeer:
         cmds = self.stats["commands"]
         cmds[str(cmd)] = cmds.get(str(cmd), 0) + 1
 
-    def _servo_step(self) -> None:
-        """Move the joints toward the servo target, at most ``max_joint_speed`` (lock held)."""
+    def _servo_step(self, now: float) -> None:
+        """Move the joints toward the servo target, at most ``max_joint_speed`` (lock held).
+
+        The speed limit applies over the time since the previous tick (a tick can come late on a
+        busy machine; the real controller's cannot, so the limit must not turn that into lag).
+        """
+        dt = min(max(now - self.last_tick_s, self.period_s), 50 * self.period_s)
+        self.last_tick_s = now
         self.qd = [0.0] * 6
         if not (self.program and self.servoing and self.servo_target is not None):
             return
         if self.safety_mode != SAFETY_MODE_NORMAL or self.robot_mode != ROBOT_MODE_RUNNING:
             return
-        step_max = self.cfg.max_joint_speed_rad_s * self.period_s
+        step_max = self.cfg.max_joint_speed_rad_s * dt
         for j in range(6):
             d = self.servo_target[j] - self.q[j]
             if not math.isfinite(d):
                 continue
             d = max(-step_max, min(step_max, d))
             self.q[j] += d
-            self.qd[j] = d / self.period_s
+            self.qd[j] = d / dt
         self.target_q = list(self.servo_target)
 
     def _stop_program(self) -> None:
