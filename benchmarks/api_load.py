@@ -1,8 +1,13 @@
 """REST load against a running workstation: ≤ 100 GET /state + 20 PUT /target per second.
 
-Run ``workstation serve`` first, then (a second process, loopback):
+Either against a running ``workstation serve`` (a second process, loopback):
 
-    WORKSTATION_TOKEN=... python benchmarks/api_load.py [--url http://127.0.0.1:8000] [--seconds 60]
+    WORKSTATION_TOKEN=... python benchmarks/api_load.py --url http://127.0.0.1:8000 [--seconds 60]
+
+or self-hosted (``--host-workstation [--rate 500]``): this process starts the workstation
+(``start_workstation``: control loop in its own process, scene, API) and runs the load from a
+second process; it then also drains every loop period from the control process's ring and
+prints the period error median / p99 / max and the share of missed periods (T_k > 1.5 T).
 
 Takes the lease, enables, and for ``--seconds`` (bounded loop) sends 100 GET /state and 20
 PUT /target (targets ±1 mm around the start tip) per second on one keep-alive connection;
@@ -56,12 +61,16 @@ def _ms(a: list[float]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--url", default=os.environ.get("WORKSTATION_URL", "http://127.0.0.1:8000"))
+    p.add_argument("--host-workstation", action="store_true", help="start the workstation here; load from a child")
+    p.add_argument("--rate", type=float, default=500.0, help="loop rate with --host-workstation [Hz]")
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--state-hz", type=float, default=100.0)
     p.add_argument("--target-hz", type=float, default=20.0)
     args = p.parse_args(argv)
     if not (math.isfinite(args.seconds) and 0 < args.seconds <= 3600):
         raise SystemExit("--seconds must be in (0, 3600]")
+    if args.host_workstation:
+        return _host(args)
     c = Conn(args.url, load_or_create_token().token)
     for method, path in (("POST", "/control"), ("POST", "/estop/reset"), ("POST", "/enable")):
         status, body, _ = c.call(method, path)
@@ -112,6 +121,61 @@ def main(argv: list[str] | None = None) -> int:
             f"median 1-s max {np.median(px):.3f} ms"
         )
     return 0
+
+
+def _host(args: argparse.Namespace) -> int:
+    """Run the workstation here, the load in a child process; report the loop's every period."""
+    import socket
+    import subprocess
+    import threading
+
+    from workstation.service.serve import raise_priority, start_workstation
+
+    def free() -> int:
+        with socket.socket() as sk:
+            sk.bind(("127.0.0.1", 0))
+            return int(sk.getsockname()[1])
+
+    token = "bench-" + os.urandom(8).hex()
+    priority = raise_priority()
+    ws = start_workstation(port=free(), rate_hz=args.rate, api_port=free(), token=token)
+    svc = ws.service
+    periods: list[float] = []
+    lost = [0]
+    done = threading.Event()
+
+    def drain() -> None:
+        last = svc.snapshot().seq
+        finished = False
+        while not finished:
+            finished = done.wait(0.5)
+            new = svc.snapshots_since(last)
+            if new:
+                lost[0] += new[0].seq - last - 1
+                periods.extend(x.period_s for x in new)
+                last = new[-1].seq
+
+    th = threading.Thread(target=drain, daemon=True)
+    try:
+        assert ws.api is not None
+        th.start()
+        cmd = [sys.executable, __file__, "--url", ws.api.url, "--seconds", str(args.seconds)]
+        cmd += ["--state-hz", str(args.state_hz), "--target-hz", str(args.target_hz)]
+        rc = subprocess.run(cmd, env={**os.environ, "WORKSTATION_TOKEN": token}, check=False).returncode
+    finally:
+        done.set()
+        th.join(5)
+        ws.close()
+    T = 1.0 / args.rate
+    per = np.asarray(periods[1:])
+    err = np.abs(per - T) * 1e3
+    print(
+        f"control loop, every period during the run ({len(per)} periods at {args.rate:g} Hz, "
+        f"{svc.scheduling}, workstation {priority}, {lost[0]} not drained): period error median "
+        f"{np.median(err):.3f} ms, p99 {np.percentile(err, 99):.3f} ms, max {err.max():.2f} ms; "
+        f"missed {np.mean(per > 1.5 * T) * 100:.3f} % ({int(np.sum(per > 1.5 * T))})"
+    )
+    return rc
 
 
 if __name__ == "__main__":
