@@ -39,6 +39,7 @@ from workstation.headless.scenario import load_scenario
 from workstation.kinematics import urdf_model
 from workstation.kinematics.snake_physics import SnakePlant
 from workstation.scene import anatomy as anat
+from workstation.scene.urdf_pose import UrdfPoser
 from workstation.service.control_service import ServiceError, Snapshot
 from workstation.service.loop_process import Service
 
@@ -176,6 +177,7 @@ class SceneViewer:
             position=T_root[:3, 3],
         )
         self.urdf = ViserUrdf(self.server, urdf_model.load_ur5_urdf(load_meshes=True), root_node_name="/ur5")
+        self.poser = UrdfPoser(self.urdf)
         self.tool_frame = sc.add_frame("/tool", show_axes=False)
         L_au, L_sh = tool.actuation_len_m, tool.shaft_len_m
         sc.add_box(
@@ -237,7 +239,7 @@ class SceneViewer:
 
     def _update_scene(self, snap: Snapshot) -> None:
         q = np.asarray(snap.q)
-        self.urdf.update_cfg(urdf_model.dh_to_urdf_cfg(q[:6]))
+        self.poser.update(urdf_model.dh_to_urdf_cfg(q[:6]))
         T = self.service.robot.T_world_snakebase(q)
         p_flange = T[:3, 3] - self.service.robot.tool.flange_to_snakebase_m * T[:3, 2]
         self.tool_frame.wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
