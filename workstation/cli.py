@@ -1,4 +1,5 @@
-"""The ``workstation`` command: ``serve`` (the browser workstation), ``simulate`` and ``calibrate``."""
+"""The ``workstation`` command: ``serve`` (the browser workstation), ``simulate``, ``export``, ``report``,
+``calibrate`` and ``peers``."""
 
 from __future__ import annotations
 
@@ -34,6 +35,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument("--out", default=None, help="write frames.csv and summary.json into this folder")
     sim.add_argument(
+        "--record",
+        action="store_true",
+        help="also write telemetry.mcap and scene.viser next to frames.csv (needs --out)",
+    )
+    sim.add_argument(
         "--allow-lag",
         action="store_true",
         help="run even where the pre-motion dry run predicts the robot cannot follow the path",
@@ -44,6 +50,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     peers.add_argument("which", choices=["ur", "cable"], help="which peer to run")
     peers.add_argument("peer_args", nargs=argparse.REMAINDER, help="the peer's own options (see `peers ur --help`)")
+    exp = sub.add_parser("export", help="export a recording: frames.csv columns (MCAP) or a replay HTML (.viser)")
+    exp.add_argument("run", help="a telemetry .mcap, a .viser scene recording, or a recording/simulate folder")
+    exp.add_argument("--csv", default=None, help="write the frames.csv columns of the MCAP here")
+    exp.add_argument("--html", default=None, help="write a self-contained replay HTML of the .viser here")
+    rep = sub.add_parser("report", help="figures (PNG) and a one-page HTML summary of a run")
+    rep.add_argument("run", help="a simulate output folder (frames.csv, summary.json) or a telemetry .mcap")
+    rep.add_argument("--out", required=True, help="folder for the PNGs and report.html")
     cal = sub.add_parser("calibrate", help="fit the snake model to characterization data")
     cal.add_argument("data", help="characterization CSV (q_sdm_m, l_hat, tip_x_m, tip_y_m, tip_z_m)")
     cal.add_argument("--out", required=True, help="model JSON to write")
@@ -70,7 +83,18 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "simulate":
         from workstation.headless.simulate import main_simulate
 
-        return main_simulate(args.scenario, args.out, args.allow_lag)
+        if args.record and args.out is None:
+            print("error: --record needs --out (the folder for frames.csv and the recordings)", file=sys.stderr)
+            return 2
+        return main_simulate(args.scenario, args.out, args.allow_lag, record=args.record)
+    if args.command == "export":
+        from workstation.recording.cli import main_export
+
+        return main_export(args.run, args.csv, args.html)
+    if args.command == "report":
+        from workstation.recording.cli import main_report
+
+        return main_report(args.run, args.out)
     if args.command == "peers":
         if args.which == "ur":
             from workstation.peers.ur_peer import main as peer_main

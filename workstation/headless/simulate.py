@@ -329,8 +329,9 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def main_simulate(scenario_path: str, out: str | None, allow_lag: bool = False) -> int:
-    """CLI entry: run, print the table; errors as one line, exit code 2."""
+def main_simulate(scenario_path: str, out: str | None, allow_lag: bool = False, record: bool = False) -> int:
+    """CLI entry: run, print the table; errors as one line, exit code 2. ``record``: also write
+    ``telemetry.mcap`` and ``scene.viser`` into ``out`` (``workstation.recording.headless``)."""
     import sys
 
     from workstation.control.docking import DockingError
@@ -339,7 +340,15 @@ def main_simulate(scenario_path: str, out: str | None, allow_lag: bool = False) 
     try:
         sc = load_scenario(scenario_path)
         t0 = time.perf_counter()
-        summary, _ = run(sc, out, allow_lag=allow_lag)
+        summary, data = run(sc, out, allow_lag=allow_lag)
+        if record and out is not None:
+            from workstation.recording.headless import record_simulation
+
+            rec = record_simulation(sc, data, out, progress=lambda m: print(m, flush=True))
+            sizes = ", ".join(
+                f"{Path(rec[k]).name} {rec[k + '_bytes'] / 1e6:.2f} MB" for k in ("mcap", "viser") if k in rec
+            )
+            print(f"recorded: {sizes}")
     except (ScenarioError, SimulationError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -125,6 +125,7 @@ class _ClientPanel:
     eps: Any
     sides: Any
     last: dict[str, Any] = field(default_factory=dict)
+    record: Any = None  # (record button, stop button, status markdown) when recordings are attached
 
 
 class SceneViewer:
@@ -134,10 +135,15 @@ class SceneViewer:
         server: the viser server.
         service: the control service (read through snapshots, commanded through its API).
         scene_hz: scene update rate (≤ 60 Hz).
+        recordings: a ``workstation.recording.manager.RecordingManager`` for the GUI's record /
+            stop controls (None: no controls).
     """
 
-    def __init__(self, server: viser.ViserServer, service: ControlService, scene_hz: float = 30.0) -> None:
+    def __init__(
+        self, server: viser.ViserServer, service: ControlService, scene_hz: float = 30.0, recordings: Any = None
+    ) -> None:
         self.server = server
+        self.recordings = recordings
         self.service = service
         self.scene_hz = min(60.0, max(1.0, scene_hz))
         self.anatomy = service.anatomy
@@ -258,6 +264,67 @@ class SceneViewer:
             if quiet and not self._dragging and float(np.linalg.norm(target - self._gizmo_pos)) > 1e-6:
                 self.gizmo.position = target
                 self._gizmo_pos = target.copy()
+
+    # ---------------------------------------------------------------- recording hooks ---------
+    def render_frame(self, snap: Snapshot) -> None:
+        """Show ``snap`` in the scene without the update thread (headless scene recordings):
+        the same scene update as one frame of the thread, the tip trace every third frame."""
+        self._trace.append(np.asarray(snap.tip_m))
+        self._rendered = getattr(self, "_rendered", 0) + 1
+        with self.server.atomic():
+            self._update_scene(snap)
+            if self._rendered % 3 == 1 and len(self._trace) > 1:
+                tr = np.array(self._trace)
+                self.trace.points = np.stack([tr[:-1], tr[1:]], axis=1)
+        self.server.flush()
+
+    def show_path(self, path: FloatArray, closed: bool) -> None:
+        """Replace the path drawn in the scene (waypoints [m], world)."""
+        self._show_path(np.asarray(path, dtype=float), closed)
+
+    def _add_record_controls(self, client: viser.ClientHandle) -> tuple[Any, Any, Any]:
+        """The "Recording" folder: record / stop (any client may record) and the elapsed time and size."""
+        recs = self.recordings
+        gui = client.gui
+        with gui.add_folder("Recording"):
+            record = gui.add_button("Record", icon=viser.Icon.PLAYER_RECORD, hint="Telemetry (MCAP) and this 3D scene")
+            stop = gui.add_button("Stop recording", icon=viser.Icon.PLAYER_STOP, disabled=True)
+            status = gui.add_markdown("not recording")
+
+        @record.on_click
+        def _(_: Any) -> None:
+            try:
+                info = recs.start(started_by=client_name(client.client_id))
+            except Exception as exc:  # noqa: BLE001 - refused (one runs already) or the disk failed
+                client.add_notification("Not recording", str(exc), auto_close_seconds=5.0, color="red")
+                return
+            client.add_notification("Recording", f"Recording {info.id}", auto_close_seconds=3.0)
+
+        @stop.on_click
+        def _(_: Any) -> None:
+            active = recs.active
+            if active is None:
+                return
+            info = recs.stop(active.id)
+            client.add_notification(
+                "Recording saved",
+                f"{info.id}: {info.duration_s:.1f} s, {info.size_bytes / 1e6:.1f} MB — replay at /recordings/{info.id}",
+                auto_close_seconds=8.0,
+            )
+
+        return record, stop, status
+
+    def _update_record_controls(self, p: _ClientPanel) -> None:
+        record, stop, status = p.record
+        active = self.recordings.active
+        if active is not None:
+            m, s = divmod(active.duration_s, 60.0)
+            text = f"🔴 **REC** {active.id} · {int(m):02d}:{s:04.1f} · {active.mcap_bytes / 1e6:.1f} MB telemetry"
+        else:
+            text = "not recording"
+        _set_if_changed(p, "rec_status", status, "content", text)
+        _set_if_changed(p, "rec_on", record, "disabled", active is not None)
+        _set_if_changed(p, "rec_off", stop, "disabled", active is None)
 
     # ---------------------------------------------------------------- target sources ----------
     @property
@@ -414,6 +481,8 @@ class SceneViewer:
             self._post(client, lambda c: svc.run_path(c, path, self.scenario.speed_m_s, self.scenario.closed))
 
         stop.on_click(self._button(client, svc.stop_path))
+        if self.recordings is not None:
+            panel.record = self._add_record_controls(client)
         with self._panels_lock:
             self._panels[client.client_id] = panel
 
@@ -474,6 +543,8 @@ class SceneViewer:
             _set_if_changed(p, "readout", p.readout, "content", text)
             if hist is not None and len(hist) > 1:
                 p.plot.data = (hist[:, 0] - hist[-1, 0], hist[:, 1], hist[:, 2])
+            if p.record is not None:
+                self._update_record_controls(p)
 
     # ---------------------------------------------------------------- thread ------------------
     def start(self) -> None:

@@ -1,0 +1,138 @@
+"""Exports: the ``frames.csv`` columns from a telemetry recording, and a self-contained replay HTML.
+
+CSV (``workstation export RUN.mcap --csv OUT.csv``): the columns of the headless simulation's
+``frames.csv`` (``workstation.headless.simulate.COLUMNS``), one row per recorded period:
+
+- ``target_*_m`` is the *reference* handed to the controller (``reference_m``), as in
+  ``frames.csv``, and ``tip_error_m = |tip − reference|``;
+- ``rcm_dist_m`` is the snapshot's ``rcm_distance_m``; ``shaft_s_m`` (not in the snapshot) is
+  recomputed from ``q`` and the RCM point with the same kinematics as the simulation
+  (``CoupledRobot.closest_point``);
+- ``phase``: ``approach`` / ``track`` while a path runs (before / after it reached its first
+  point, i.e. ``path_progress`` = 0 / > 0, the API's ``approaching`` / ``running``), otherwise
+  the loop's mode (``idle``, ``tracking``, ``disabled``, ``hold``, ``estop``).
+
+Numbers are written with ``repr`` (round-trip exact), as ``frames.csv`` is, so the export of a
+``simulate --record`` run is byte-identical to its ``frames.csv``.
+
+HTML: viser's own built client (``viser/client/build/index.html`` of the installed package, one
+file with its scripts inlined) with the ``.viser`` recording embedded as base64 in
+``window.__VISER_EMBED_DATA__``, the global the client plays from (viser's ``as_html`` does the
+same for a live serializer). Nothing is fetched, so it plays from disk (``file://``).
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from workstation.headless.simulate import COLUMNS
+from workstation.kinematics.coupled import CoupledRobot
+from workstation.kinematics.snake import load_default
+from workstation.recording.reader import Recording, read_recording
+
+
+def phase_of(state: dict[str, Any]) -> str:
+    """The ``frames.csv`` phase of a ``/state`` message (module docstring)."""
+    mode = state["mode"]
+    if mode == "path":
+        return "track" if state["path_progress"] > 0 else "approach"
+    return str(mode)
+
+
+def frames_columns(rec: Recording, progress: Callable[[int, int], None] | None = None) -> dict[str, list[Any]]:
+    """The ``frames.csv`` columns of a recording (lists, one entry per state)."""
+    robot = CoupledRobot(load_default())
+    cols: dict[str, list[Any]] = {c: [] for c in COLUMNS}
+    n = len(rec.states)
+    for i, s in enumerate(rec.states):
+        q = np.asarray(s["q"], dtype=float)
+        cp = robot.closest_point(robot.evaluate(q), np.asarray(s["rcm_m"], dtype=float))
+        row = (
+            s["t_s"],
+            *s["q"],
+            *s["reference_m"],
+            *s["tip_m"],
+            *s["model_tip_m"],
+            s["tip_error_m"],
+            s["rcm_distance_m"],
+            cp.s,
+            s["step_us"],
+            s["solve_us"],
+            s["status"],
+            phase_of(s),
+        )
+        for c, v in zip(COLUMNS, row, strict=True):
+            cols[c].append(v)
+        if progress is not None and (i % 2000 == 0 or i == n - 1):
+            progress(i + 1, n)
+    return cols
+
+
+def _fmt(v: Any) -> str:
+    """As ``simulate._fmt``: floats with ``repr``, everything else with ``str``."""
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def write_csv(cols: dict[str, list[Any]], out: str | Path) -> int:
+    """Write the columns as ``frames.csv`` does; returns the number of rows."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    n = len(cols[COLUMNS[0]])
+    with out.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COLUMNS)
+        for i in range(n):
+            w.writerow([_fmt(cols[c][i]) for c in COLUMNS])
+    return n
+
+
+def export_csv(mcap_path: str | Path, out: str | Path, progress: Callable[[int, int], None] | None = None) -> int:
+    """``frames.csv`` columns of an MCAP recording into ``out``; returns the number of rows."""
+    rec = read_recording(mcap_path, topics={"/state"})
+    return write_csv(frames_columns(rec, progress), out)
+
+
+def viser_client_html() -> str:
+    """The installed viser's built client (a single HTML file)."""
+    import viser
+
+    path = Path(viser.__file__).parent / "client" / "build" / "index.html"
+    if not path.is_file():
+        raise FileNotFoundError(f"viser's built client is missing: {path}")
+    return path.read_text(encoding="utf-8")
+
+
+def replay_html(viser_bytes: bytes, title: str = "SDM workstation replay", dark_mode: bool = False) -> str:
+    """One self-contained HTML document that plays a ``.viser`` recording from disk."""
+    client = viser_client_html()
+    b64 = base64.b64encode(viser_bytes).decode("ascii")
+    inject = (
+        f"<script>window.__VISER_EMBED_DATA__={json.dumps(b64)};"
+        f"window.__VISER_EMBED_CONFIG__={{darkMode:{'true' if dark_mode else 'false'}}};</script>"
+    )
+    head_end = client.index("</head>")
+    html = client[:head_end] + inject + client[head_end:]
+    return html.replace("<title>Viser</title>", f"<title>{_escape(title)}</title>", 1)
+
+
+def export_html(viser_path: str | Path, out: str | Path, title: str | None = None) -> int:
+    """Write the self-contained replay HTML of a ``.viser`` file; returns its size [bytes]."""
+    data = Path(viser_path).read_bytes()
+    html = replay_html(data, title or f"Replay: {Path(viser_path).stem}")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(html, encoding="utf-8")
+    return out.stat().st_size
+
+
+def _escape(s: str) -> str:
+    return s.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")

@@ -1,0 +1,276 @@
+"""``workstation report RUN --out DIR``: figures of a run and a one-page HTML summary.
+
+RUN is a simulate output folder (``frames.csv`` + ``summary.json``), a folder holding a
+``telemetry.mcap`` (a recording), or an ``.mcap`` file. The frames are the ``frames.csv``
+columns (for an MCAP: ``export.frames_columns``); the numbers are computed by the simulation's
+own ``summarize`` over the ``track`` frames — for a recording without a path, over the frames
+in which motion was enabled (else all frames), which the page says.
+
+Figures (PNG, mm and seconds):
+
+- ``paths.png``: like Fig. 11 of the 2014 report: the desired path (the reference handed to the
+  controller) and the achieved tip positions in 3D and in the X–Z and Y–Z views (world frame),
+  the point of the largest tip error marked;
+- ``errors.png``: tip error and RCM distance (with ε) over time;
+- ``motion.png``: cable displacement and the six joint angles over time.
+
+``report.json`` holds the numbers (the keys of ``summary.json``, SI units), ``report.html``
+shows them (mm) with the figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import json
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from workstation.headless.simulate import COLUMNS, Summary, summarize
+
+#: Figure resolution [dpi].
+DPI = 110
+
+
+class ReportError(ValueError):
+    """RUN cannot be reported on (the message says why)."""
+
+
+@dataclass
+class _RunInfo:
+    name: str
+    rate_hz: float
+    speed_m_s: float
+
+
+@dataclass
+class Report:
+    """What ``write_report`` wrote."""
+
+    html: Path
+    json: Path
+    figures: list[Path] = field(default_factory=list)
+    summary: Summary | None = None
+    selection: str = "track"
+
+
+def read_frames_csv(path: Path) -> dict[str, np.ndarray]:
+    """``frames.csv`` as columns (numbers as float arrays, ``status``/``phase`` as object arrays)."""
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or tuple(rows[0]) != COLUMNS:
+        raise ReportError(f"{path}: not a frames.csv (expected the columns {', '.join(COLUMNS)})")
+    body = rows[1:]
+    out: dict[str, np.ndarray] = {}
+    for j, c in enumerate(COLUMNS):
+        vals = [r[j] for r in body]
+        out[c] = np.asarray(vals, dtype=object) if c in ("status", "phase") else np.asarray(vals, dtype=float)
+    return out
+
+
+def _columns_as_arrays(cols: dict[str, list[Any]]) -> dict[str, np.ndarray]:
+    return {
+        c: (np.asarray(v, dtype=object) if c in ("status", "phase") else np.asarray(v, dtype=float))
+        for c, v in cols.items()
+    }
+
+
+def load_run(
+    run: str | Path, progress: Callable[[str], None] | None = None
+) -> tuple[dict[str, np.ndarray], _RunInfo, float, dict[str, Any] | None]:
+    """Frames, run facts, ε [m] and the stored ``summary.json`` (None for a recording) of RUN."""
+    p = Path(run)
+    if p.is_dir() and (p / "frames.csv").is_file():
+        data = read_frames_csv(p / "frames.csv")
+        stored = None
+        if (p / "summary.json").is_file():
+            stored = json.loads((p / "summary.json").read_text())
+            info = _RunInfo(str(stored["scenario"]), float(stored["rate_hz"]), float(stored["speed_m_s"]))
+            eps = float(stored["eps_m"])
+        else:
+            dt = float(np.median(np.diff(data["t_s"]))) if len(data["t_s"]) > 1 else 1.0
+            info, eps = _RunInfo(p.name, 1.0 / dt, math.nan), math.nan
+        return data, info, eps, stored
+    mcap = p / "telemetry.mcap" if p.is_dir() else p
+    if not mcap.is_file():
+        raise ReportError(f"{run}: neither a simulate folder (frames.csv) nor a telemetry .mcap")
+    from workstation.recording.export import frames_columns
+    from workstation.recording.reader import read_recording
+
+    if progress is not None:
+        progress(f"reading {mcap} ({mcap.stat().st_size / 1e6:.1f} MB)")
+    rec = read_recording(mcap, topics={"/state", "/paths"})
+    if not rec.states:
+        raise ReportError(f"{mcap}: no control periods recorded")
+    meta = rec.metadata.get("sdm.recording", {})
+    cols = frames_columns(
+        rec, (lambda i, n: progress(f"frames: {i}/{n}")) if progress is not None and len(rec.states) > 5000 else None
+    )
+    data = _columns_as_arrays(cols)
+    speed = float(meta["speed_m_s"]) if "speed_m_s" in meta else math.nan
+    if math.isnan(speed) and rec.paths:
+        speed = float(rec.paths[-1]["speed_m_s"])
+    eps = float(meta["eps_m"]) if "eps_m" in meta else float(rec.states[-1]["eps_m"])
+    name = meta.get("scenario") or meta.get("id") or mcap.stem
+    rate = float(meta.get("rate_hz") or rec.states[0]["rate_hz"])
+    return data, _RunInfo(name, rate, speed), eps, None
+
+
+def _selection(data: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], str]:
+    """The frames with ``phase == "track"``; else enabled ones (relabelled), else all."""
+    phase = data["phase"]
+    if np.any(phase == "track"):
+        return data, "track frames (the path after its first point was reached)"
+    enabled = ~np.isin(phase, ["disabled", "estop"])
+    sel, text = (enabled, "frames with motion enabled (no path ran)") if np.any(enabled) else (None, "all frames")
+    out = dict(data)
+    out["phase"] = np.where(sel if sel is not None else np.ones(len(phase), bool), "track", "other").astype(object)
+    return out, text
+
+
+def _figures(data: dict[str, np.ndarray], s: Summary, out: Path, sel: np.ndarray) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mm = 1e3
+    t = data["t_s"]
+    ref = np.column_stack([data[f"target_{a}_m"] for a in "xyz"]) * mm
+    tip = np.column_stack([data[f"tip_{a}_m"] for a in "xyz"]) * mm
+    worst = np.asarray(s.tip_error_max_at_m) * mm
+    paths: list[Path] = []
+
+    fig = plt.figure(figsize=(13, 4.6))
+    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
+    ax3.plot(*ref[sel].T, color="tab:orange", lw=1.5, label="desired path")
+    ax3.plot(*tip[sel].T, color="tab:blue", lw=0.9, label="achieved tip")
+    ax3.scatter(*worst, color="red", s=40, marker="x", label=f"worst: {s.tip_error_max_m * mm:.3f} mm")
+    ax3.set_xlabel("x [mm]")
+    ax3.set_ylabel("y [mm]")
+    ax3.set_zlabel("z [mm]")
+    ax3.set_title("3D view")
+    ax3.legend(loc="upper left", fontsize=8)
+    for k, (i, j, name) in enumerate(((0, 2, "X–Z view"), (1, 2, "Y–Z view"))):
+        ax = fig.add_subplot(1, 3, 2 + k)
+        ax.plot(ref[sel, i], ref[sel, j], color="tab:orange", lw=1.5, label="desired path")
+        ax.plot(tip[sel, i], tip[sel, j], color="tab:blue", lw=0.9, label="achieved tip")
+        ax.plot(worst[i], worst[j], "rx", ms=9, mew=2, label="worst point")
+        ax.set_xlabel(f"{'xyz'[i]} [mm]")
+        ax.set_ylabel(f"{'xyz'[j]} [mm]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+        ax.set_title(name)
+        if k == 0:
+            ax.legend(fontsize=8)
+    fig.suptitle(f"{s.scenario}: desired path and achieved tip positions (world frame)")
+    fig.tight_layout()
+    paths.append(out / "paths.png")
+    fig.savefig(paths[-1], dpi=DPI)
+    plt.close(fig)
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    a1.plot(t, data["tip_error_m"] * mm, lw=0.8, color="tab:blue")
+    a1.plot(s.tip_error_max_at_s, s.tip_error_max_m * mm, "rx", ms=9, mew=2, label="worst (track)")
+    a1.set_ylabel("tip error [mm]")
+    a1.legend(fontsize=8)
+    a1.grid(alpha=0.3)
+    a2.plot(t, data["rcm_dist_m"] * mm, lw=0.8, color="tab:red", label="RCM distance")
+    if math.isfinite(s.eps_m):
+        a2.axhline(s.eps_m * mm, color="k", ls="--", lw=1, label=f"ε = {s.eps_m * mm:.2f} mm")
+    a2.set_ylabel("RCM distance [mm]")
+    a2.set_xlabel("t [s]")
+    a2.legend(fontsize=8)
+    a2.grid(alpha=0.3)
+    fig.suptitle("Tip error |tip − reference| and distance of the shaft axis from the RCM point")
+    fig.tight_layout()
+    paths.append(out / "errors.png")
+    fig.savefig(paths[-1], dpi=DPI)
+    plt.close(fig)
+
+    fig, (b1, b2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    b1.plot(t, data["q_sdm_m"] * mm, color="tab:green", lw=1)
+    b1.set_ylabel("cable q_sdm [mm]")
+    b1.grid(alpha=0.3)
+    for i in range(1, 7):
+        q = data[f"q{i}"]
+        b2.plot(t, np.degrees(q - q[0]), lw=1, label=f"θ{i}")
+    b2.set_ylabel("joint angle − start [deg]")
+    b2.set_xlabel("t [s]")
+    b2.legend(fontsize=8, ncol=6)
+    b2.grid(alpha=0.3)
+    fig.suptitle("Cable and joint motion")
+    fig.tight_layout()
+    paths.append(out / "motion.png")
+    fig.savefig(paths[-1], dpi=DPI)
+    plt.close(fig)
+    return paths
+
+
+def _html(s: Summary, figures: list[Path], selection: str, source: str) -> str:
+    mm = 1e3
+    rows = [
+        ("source", source),
+        ("scenario / recording", s.scenario),
+        ("frames (used)", f"{s.frames} ({s.track_frames} {selection}) at {s.rate_hz:g} Hz, {s.duration_s:.2f} s"),
+        ("tip speed", f"{s.speed_m_s * mm:.2f} mm/s" if math.isfinite(s.speed_m_s) else "–"),
+        ("tip error mean ± std", f"{s.tip_error_mean_m * mm:.4f} ± {s.tip_error_std_m * mm:.4f} mm"),
+        ("tip error p99 / max", f"{s.tip_error_p99_m * mm:.4f} / {s.tip_error_max_m * mm:.4f} mm"),
+        (
+            "worst point",
+            f"t = {s.tip_error_max_at_s:.3f} s at ("
+            + ", ".join(f"{v * mm:.2f}" for v in s.tip_error_max_at_m)
+            + ") mm",
+        ),
+        ("model vs plant tip, max", f"{s.model_error_max_m * mm:.4f} mm"),
+        ("RCM distance max (ε)", f"{s.rcm_dist_max_m * mm:.4f} mm ({s.eps_m * mm:.2f} mm)"),
+        ("cable range used", f"{s.cable_min_m * mm:.3f} .. {s.cable_max_m * mm:.3f} mm"),
+        ("step median / p99 / max", f"{s.step_us_median:.0f} / {s.step_us_p99:.0f} / {s.step_us_max:.0f} µs"),
+        ("held frames", f"{s.held_frames} {s.statuses}"),
+    ]
+    table = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows)
+    imgs = "\n".join(f'<img src="{f.name}" alt="{f.stem}">' for f in figures)
+    return f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>Report: {html.escape(s.scenario)}</title>
+<style>
+body {{ font-family: system-ui, sans-serif; margin: 1.5em; }}
+table {{ border-collapse: collapse; margin-bottom: 1em; }}
+th {{ text-align: left; font-weight: normal; color: #555; padding: 0.15em 1.5em 0.15em 0; }}
+td {{ font-variant-numeric: tabular-nums; }}
+img {{ max-width: 100%; display: block; margin: 0.5em 0; }}
+</style></head>
+<body><h1>Run report: {html.escape(s.scenario)}</h1>
+<table id="numbers">
+{table}
+</table>
+{imgs}
+<p>Figures: world frame (UR5 base, z up), mm. Desired path = the reference handed to the controller;
+tip = the measured (plant) tip. Numbers: <code>report.json</code> (SI units).</p>
+</body></html>
+"""
+
+
+def write_report(run: str | Path, out: str | Path, progress: Callable[[str], None] | None = None) -> Report:
+    """Write ``paths.png``, ``errors.png``, ``motion.png``, ``report.json`` and ``report.html`` into ``out``."""
+    say = progress or (lambda _m: None)
+    data, info, eps, _stored = load_run(run, progress)
+    if len(data["t_s"]) < 2:
+        raise ReportError(f"{run}: fewer than two frames")
+    used, selection = _selection(data)
+    say(f"summary of {len(data['t_s'])} frames ({selection})")
+    summary = summarize(info, eps, used)  # type: ignore[arg-type]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    say("figures: paths, errors, motion")
+    sel = used["phase"] == "track"
+    figures = _figures(data, summary, out, sel)
+    json_path = out / "report.json"
+    json_path.write_text(json.dumps({**asdict(summary), "selection": selection}, indent=2) + "\n")
+    html_path = out / "report.html"
+    html_path.write_text(_html(summary, figures, selection, str(run)), encoding="utf-8")
+    return Report(html_path, json_path, figures, summary, selection)
