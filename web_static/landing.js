@@ -34,7 +34,50 @@
     $("period").textContent = `${(s.period_mean_s * 1000).toFixed(2)} / ${(s.period_max_s * 1000).toFixed(2)} ms`;
   }
 
+  // Recordings: GET /api/v1/recordings, each with its replay page and downloads (?token= links).
+  let lastRecordings = "";
+  async function listRecordings() {
+    const r = await fetch("/api/v1/recordings", { headers: { Authorization: `Bearer ${token}` } });
+    if (!r.ok) return;
+    const recs = await r.json();
+    const key = JSON.stringify(recs.map((x) => [x.id, x.state, Math.round(x.duration_s), x.size_bytes]));
+    if (key === lastRecordings) return;
+    lastRecordings = key;
+    const body = document.querySelector("#recording-list tbody");
+    body.textContent = "";
+    if (!recs.length) {
+      body.innerHTML = '<tr><td colspan="6" class="muted">none yet</td></tr>';
+      return;
+    }
+    for (const rec of recs) {
+      const tr = document.createElement("tr");
+      const cell = (text) => { const td = document.createElement("td"); td.textContent = text; tr.appendChild(td); return td; };
+      cell(rec.id);
+      cell(rec.state);
+      cell(`${rec.duration_s.toFixed(1)} s`);
+      cell(`${(rec.size_bytes / 1e6).toFixed(2)} MB`);
+      const replay = cell("");
+      if (rec.replay_url && rec.state !== "recording") {
+        const a = document.createElement("a");
+        a.href = rec.replay_url;
+        a.textContent = "replay";
+        replay.appendChild(a);
+      }
+      const dl = cell("");
+      for (const [name, url] of Object.entries(rec.downloads)) {
+        const a = document.createElement("a");
+        a.href = `${url}?token=${encodeURIComponent(token)}`;
+        a.textContent = name;
+        a.style.marginRight = "0.6em";
+        dl.appendChild(a);
+      }
+      body.appendChild(tr);
+    }
+  }
+
+  let polls = 0;
   async function poll() {
+    if (polls++ % 10 === 0) listRecordings().catch(() => {});
     try {
       const r = await fetch("/api/v1/state", { headers: { Authorization: `Bearer ${token}` } });
       if (r.status === 401) {

@@ -33,10 +33,10 @@ import time
 from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from fastapi import APIRouter, Depends, FastAPI, Header, Path, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, FastAPI, Header, Path, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -53,12 +53,15 @@ from workstation.api.schemas import (
     HealthOut,
     PathIn,
     PathStatus,
+    RecordingOut,
     StateOut,
     TargetIn,
     TargetOut,
 )
 from workstation.control.trajectory import Polyline
 from workstation.control.workspace import ToolWorkspace
+from workstation.recording import manager as rec_files
+from workstation.recording.manager import ID_PATTERN, RecordingBusyError, RecordingInfo, RecordingManager
 from workstation.service.control_service import ControlService, NotHolderError, ServiceError
 
 API_PREFIX = "/api/v1"
@@ -88,7 +91,7 @@ class ApiError(Exception):
 def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     text = {
         401: "missing or wrong bearer token",
-        404: "no such path id",
+        404: "no such path or recording id (or that file of the recording does not exist)",
         409: "the caller does not hold the control lease (the holder is named), or the state forbids it",
         422: "invalid input; the message names the field",
     }
@@ -247,6 +250,13 @@ def _client_id(
 
 Client = Annotated[str, Depends(_client_id)]
 PathId = Annotated[int, Path(ge=1, le=2**31, description="id from POST /paths")]
+RecId = Annotated[str, Path(pattern=ID_PATTERN, description="id from POST /recordings (YYYYmmdd-HHMMSS[-n])")]
+_MEDIA = {
+    rec_files.MCAP: "application/octet-stream",
+    rec_files.CSV: "text/csv",
+    rec_files.VISER: "application/octet-stream",
+    rec_files.HTML: "text/html",
+}
 
 
 def create_app(
@@ -255,6 +265,7 @@ def create_app(
     lease_timeout_s: float = 5.0,
     scene_port: int | None = None,
     watchdog: bool = True,
+    recordings: RecordingManager | None = None,
 ) -> FastAPI:
     """The API app for a (running) service.
 
@@ -265,8 +276,17 @@ def create_app(
         scene_port: port of the viser scene, for the landing page's link (None: not served).
         watchdog: run the lease watchdog thread while the app's lifespan runs (every request
             also checks the lease, so without it an expired lease lapses at the next request).
+        recordings: the recording sessions (shared with the GUI); None: the app makes its own,
+            telemetry only, in a temporary folder removed when the app's lifespan ends.
     """
     api = _Api(service, token, lease_timeout_s)
+    own_dir: Any = None
+    if recordings is None:
+        import tempfile
+
+        own_dir = tempfile.TemporaryDirectory(prefix="sdm-recordings-")
+        recordings = RecordingManager(service, own_dir.name)
+    recs: RecordingManager = recordings
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -284,6 +304,9 @@ def create_app(
         stop.set()
         if thread is not None:
             thread.join(1.0)
+        if own_dir is not None:
+            recs.close()
+            own_dir.cleanup()
 
     app = FastAPI(
         title="SDM workstation API",
@@ -337,6 +360,20 @@ def create_app(
     @app.get("/", include_in_schema=False)
     def landing() -> FileResponse:
         return FileResponse(WEB_STATIC / "index.html", media_type="text/html")
+
+    @app.get("/recordings/{rec_id}", include_in_schema=False)
+    def replay_page(rec_id: RecId) -> FileResponse:
+        """The replay page of a recording (stable URL; the page asks for the token)."""
+        if recs.get(rec_id) is None:
+            raise ApiError(404, "not_found", f"no recording with id {rec_id}", "path.rec_id")
+        return FileResponse(WEB_STATIC / "replay.html", media_type="text/html")
+
+    @app.get("/viser-client/", include_in_schema=False)
+    def viser_client() -> FileResponse:
+        """viser's own built client (from the installed package): plays ``?playbackPath=<url>``."""
+        import viser
+
+        return FileResponse(FsPath(viser.__file__).parent / "client" / "build" / "index.html", media_type="text/html")
 
     if WEB_STATIC.is_dir():
         app.mount("/static", StaticFiles(directory=WEB_STATIC), name="static")
@@ -394,6 +431,7 @@ def create_app(
         speed = vmax if body.speed_m_s is None else body.speed_m_s
         line = Polyline.through(pts, closed=body.closed)
         path_id = service.run_path(cid, pts, speed, body.closed)
+        recs.note_path(path_id, pts, speed, body.closed)
         with api.lock:
             api.paths[path_id] = _PathMeta(line, speed)
             while len(api.paths) > PATHS_KEPT:
@@ -533,7 +571,109 @@ def create_app(
                 raise ApiError(422, "invalid", f"body: {exc}", "body") from None
         return _config()
 
+    # ------------------------------------------------------------------ recordings ------------
+    def _rec_out(info: RecordingInfo) -> RecordingOut:
+        base = f"{API_PREFIX}/recordings/{info.id}/files"
+        return RecordingOut(
+            id=info.id,
+            state=info.state,  # type: ignore[arg-type]
+            started_unix_s=info.started_unix_s,
+            duration_s=info.duration_s,
+            frames=info.frames,
+            gaps=info.gaps,
+            mcap_bytes=info.mcap_bytes,
+            viser_bytes=info.viser_bytes,
+            size_bytes=info.size_bytes,
+            scene=info.scene,
+            started_by=info.started_by,
+            error=info.error,
+            files=list(info.files),
+            downloads={f: f"{base}/{f}" for f in info.files},
+            replay_url=f"/recordings/{info.id}" if info.scene else None,
+        )
+
+    def _rec(rec_id: str) -> RecordingInfo:
+        info = recs.get(rec_id)
+        if info is None:
+            detail = f"no recording with id {rec_id} (ids come from POST /recordings)"
+            raise ApiError(404, "not_found", detail, "path.rec_id")
+        return info
+
+    @r.post(
+        "/recordings", response_model=RecordingOut, status_code=201, tags=["recordings"], responses=_responses(409, 422)
+    )
+    def start_recording(cid: Client) -> RecordingOut:
+        """Start recording telemetry (MCAP) and the 3D scene (``.viser``); 409 while one runs."""
+        try:
+            return _rec_out(recs.start(started_by=cid))
+        except RecordingBusyError as exc:
+            raise ApiError(409, "conflict", str(exc)) from None
+
+    @r.get("/recordings", response_model=list[RecordingOut], tags=["recordings"])
+    def list_recordings() -> list[RecordingOut]:
+        """Recordings (running and on disk), newest first."""
+        return [_rec_out(i) for i in recs.list()]
+
+    @r.get("/recordings/{rec_id}", response_model=RecordingOut, tags=["recordings"], responses=_responses(404, 422))
+    def get_recording(rec_id: RecId) -> RecordingOut:
+        """One recording: state, elapsed time, frames, sizes, downloads."""
+        return _rec_out(_rec(rec_id))
+
+    @r.post(
+        "/recordings/{rec_id}/stop", response_model=RecordingOut, tags=["recordings"], responses=_responses(404, 422)
+    )
+    def stop_recording(rec_id: RecId) -> RecordingOut:
+        """Stop a recording (writes the MCAP's summary and the ``.viser``); a finished one is returned as is."""
+        _rec(rec_id)
+        try:
+            return _rec_out(recs.stop(rec_id))
+        except KeyError:
+            raise ApiError(404, "not_found", f"no recording with id {rec_id}", "path.rec_id") from None
+
     app.include_router(r)
+
+    def _download_auth(
+        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+        token: Annotated[
+            str | None, Query(max_length=256, description="the API token, for links (instead of the header)")
+        ] = None,
+    ) -> None:
+        given = credentials.credentials if credentials is not None else None
+        if not (api.token_ok(given) or api.token_ok(token)):
+            raise ApiError(401, "unauthorized", "missing or wrong token (Authorization: Bearer <token> or ?token=)")
+
+    dl = APIRouter(prefix=API_PREFIX, dependencies=[Depends(_download_auth)], responses=_responses(401, 422))
+
+    @dl.get(
+        "/recordings/{rec_id}/files/{name}",
+        tags=["recordings"],
+        response_class=FileResponse,
+        responses={
+            200: {
+                "description": "the file",
+                "content": {"application/octet-stream": {}, "text/csv": {}, "text/html": {}},
+            },
+            **_responses(404, 409, 422),
+        },
+    )
+    def download(
+        rec_id: RecId,
+        name: Annotated[
+            Literal["telemetry.mcap", "frames.csv", "scene.viser", "replay.html"], Path(description="which file")
+        ],
+    ) -> FileResponse:
+        """Download a finished recording: the MCAP, its frames.csv columns, the ``.viser`` scene, or
+        a self-contained replay HTML (plays from disk). CSV and HTML are made on first request."""
+        _rec(rec_id)
+        try:
+            path = recs.file(rec_id, name)
+        except RecordingBusyError as exc:
+            raise ApiError(409, "conflict", str(exc)) from None
+        except KeyError:
+            raise ApiError(404, "not_found", f"recording {rec_id} has no {name}", "path.name") from None
+        return FileResponse(path, media_type=_MEDIA[name], filename=f"{rec_id}-{name}")
+
+    app.include_router(dl)
 
     # ------------------------------------------------------------------ stream ----------------
     @app.websocket(f"{API_PREFIX}/stream")

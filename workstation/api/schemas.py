@@ -234,3 +234,25 @@ class ConfigOut(_Out):
     posture_weight: float
     joint_speed_max_rad_s: list[float] = Field(min_length=6, max_length=6, description="[rad/s]")
     relinearizations: int
+
+
+class RecordingOut(_Out):
+    """A recording of the workstation: telemetry (MCAP) and, with the scene, a ``.viser`` replay."""
+
+    id: str = Field(description="recording id: its UTC start, YYYYmmdd-HHMMSS[-n]")
+    state: Literal["recording", "done", "failed"] = Field(
+        description="recording; done; failed (a writer error, or the process ended while recording)"
+    )
+    started_unix_s: float = Field(description="start [s since the Unix epoch]")
+    duration_s: float = Field(description="elapsed (recording) or recorded (done) time [s]")
+    frames: int = Field(description="control periods in the telemetry")
+    gaps: int = Field(description="control periods the recorder missed (0 unless it fell behind)")
+    mcap_bytes: int = Field(description="size of telemetry.mcap [bytes]")
+    viser_bytes: int = Field(description="size of scene.viser [bytes] (0 until stopped, or without a scene)")
+    size_bytes: int = Field(description="mcap_bytes + viser_bytes")
+    scene: bool = Field(description="the 3D scene is (being) recorded too")
+    started_by: str | None = Field(default=None, description="who started it (a GUI or API client id)")
+    error: str = Field(default="", description="what went wrong (empty if nothing)")
+    files: list[str] = Field(description="downloadable now: telemetry.mcap, frames.csv, scene.viser, replay.html")
+    downloads: dict[str, str] = Field(description="file name → download URL (needs the token: header or ?token=)")
+    replay_url: str | None = Field(default=None, description="the replay page (in the browser), if there is a scene")

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from types import FrameType
 
 from workstation.api.server import ApiServer
+from workstation.recording.manager import RecordingManager, default_recordings_dir
 from workstation.service.control_service import ControlService
 
 
@@ -27,6 +28,7 @@ class Workstation:
     server: object
     viewer: object
     api: ApiServer | None = None
+    recordings: RecordingManager | None = None
 
     @property
     def port(self) -> int:
@@ -36,6 +38,8 @@ class Workstation:
         """Stop the API, the scene thread, the control loop and the server (idempotent)."""
         if self.api is not None:
             self.api.stop()
+        if self.recordings is not None:
+            self.recordings.close()  # finishes a running recording's files
         self.viewer.stop()  # type: ignore[attr-defined]
         self.service.stop()
         self.server.stop()  # type: ignore[attr-defined]
@@ -50,9 +54,11 @@ def start_workstation(
     api_port: int | None = None,
     token: str | None = None,
     lease_timeout_s: float = 5.0,
+    recordings_dir: str | None = None,
 ) -> Workstation:
     """Dock, start the loop, open the viser server and the scene, and the API if ``api_port`` is
-    given (with ``token``, required then); returns when all run."""
+    given (with ``token``, required then); returns when all run. Recordings (GUI and API) go to
+    ``recordings_dir`` (default ``recording.manager.default_recordings_dir()``)."""
     import viser
 
     from workstation.scene.viewer import SceneViewer
@@ -60,18 +66,19 @@ def start_workstation(
     service = ControlService(rate_hz=rate_hz)
     service.start()
     server = viser.ViserServer(host=host, port=port, label="SDM workstation", verbose=False)
-    viewer = SceneViewer(server, service, scene_hz=scene_hz)
+    # Recording: reads the service through snapshot()/snapshots_since() only; records the scene too.
+    recordings = RecordingManager(service, recordings_dir or default_recordings_dir(), scene_server=server)
+    viewer = SceneViewer(server, service, scene_hz=scene_hz, recordings=recordings)
     viewer.start()
-    ws = Workstation(service, server, viewer)
+    ws = Workstation(service, server, viewer, recordings=recordings)
     if api_port is not None:
         from workstation.api.app import create_app
 
         if token is None:
             ws.close()
             raise ValueError("the API needs a token")
-        api = ApiServer(
-            create_app(service, token, lease_timeout_s=lease_timeout_s, scene_port=ws.port), api_host, api_port
-        )
+        app = create_app(service, token, lease_timeout_s=lease_timeout_s, scene_port=ws.port, recordings=recordings)
+        api = ApiServer(app, api_host, api_port)
         try:
             api.start()
         except OSError:
