@@ -1,0 +1,172 @@
+"""Recordings in real Chromium: the replay page (viser's own client, ``?playbackPath=``) and the
+self-contained HTML from ``file://`` both animate: two screenshots a second apart differ.
+
+One workstation with the API and a recordings folder; a recording of ~4 s while the tip moves
+to a target and back is made through the REST API, then replayed.
+"""
+
+from __future__ import annotations
+
+import time
+import urllib.request
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import ARTIFACTS, free_port
+
+TOKEN = "replay-test-token-0123456789"
+VIEWPORT = {"width": 640, "height": 440}
+
+
+def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    t_end = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < t_end, f"timed out after {timeout_s} s waiting for {what}"
+        time.sleep(0.02)
+
+
+def _api(ws: Any, method: str, path: str) -> Any:
+    import json
+
+    req = urllib.request.Request(
+        f"{ws.api.url}/api/v1{path}", method=method, headers={"Authorization": f"Bearer {TOKEN}"}
+    )
+    with urllib.request.urlopen(req, timeout=60) as r:
+        return json.loads(r.read())
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, dict[str, Any]]]:
+    from workstation.service.serve import start_workstation
+
+    folder = tmp_path_factory.mktemp("recordings")
+    ws = start_workstation(port=free_port(), rate_hz=125.0, api_port=0, token=TOKEN, recordings_dir=str(folder))
+    try:
+        svc = ws.service
+        svc.take_control("test")
+        svc.enable("test")
+        rec = _api(ws, "POST", "/recordings")
+        start = svc.snapshot()
+        axis = np.asarray(start.entry_axis)
+        side = np.cross(axis, [0.0, 1.0, 0.0])
+        target = np.asarray(start.model_tip_m) + 0.012 * side / np.linalg.norm(side)
+        svc.set_target("test", target)
+        _wait(lambda: float(np.linalg.norm(svc.snapshot().model_tip_m - target)) < 2e-4, 20, "the tip at the target")
+        svc.set_target("test", start.model_tip_m)
+        _wait(lambda: svc.snapshot().t_s - start.t_s > 4.0, 20, "4 s of recording")
+        done = _api(ws, "POST", f"/recordings/{rec['id']}/stop")
+        svc.disable("test")
+        assert done["state"] == "done" and "scene.viser" in done["files"], done
+        yield ws, done
+    finally:
+        ws.close()
+
+
+def _clip(box: dict[str, float]) -> dict[str, float]:
+    """The middle of ``box`` (the 3D view, below the notification in its top-left corner, above
+    the playback bar)."""
+    return {
+        "x": box["x"] + 0.25 * box["width"],
+        "y": box["y"] + 0.36 * box["height"],
+        "width": 0.55 * box["width"],
+        "height": 0.52 * box["height"],
+    }
+
+
+def _gray(png: bytes) -> np.ndarray:
+    import io
+
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=float)
+
+
+def _changed(a: bytes, b: bytes) -> float:
+    """Fraction of pixels whose gray level differs by more than 8."""
+    return float(np.mean(np.abs(_gray(a) - _gray(b)) > 8))
+
+
+def _playback_time_s(frame: Any) -> float:
+    """The playback bar's time [s] (its first numeric input; the speed box reads "1x")."""
+    values = frame.locator("input").evaluate_all("els => els.map(e => e.value)")
+    for v in values:
+        try:
+            return float(v)
+        except ValueError:
+            continue
+    return -1.0
+
+
+def _check_animates(page: Any, frame: Any, box: dict[str, float], name: str) -> None:
+    """Playing: two screenshots a second apart differ. Paused (the playback bar's button): they
+    do not — so the difference is the recording playing, not the lights fading in."""
+    clip = _clip(box)
+    # viser fades its lights in over the first second or so: start once 1.5 s have played.
+    _wait_page(page, lambda: _playback_time_s(frame) >= 1.5, 60, "1.5 s of playback")
+    a = page.screenshot(clip=clip)
+    page.wait_for_timeout(1000)
+    b = page.screenshot(clip=clip)
+    frame.locator("button:has(svg.tabler-icon-player-pause-filled)").click()
+    frame.locator("svg.tabler-icon-player-play-filled").wait_for(timeout=10_000)
+    c = page.screenshot(clip=clip)
+    page.wait_for_timeout(1000)
+    d = page.screenshot(clip=clip)
+    ARTIFACTS.mkdir(exist_ok=True)
+    for k, png in enumerate((a, b, c, d)):
+        (ARTIFACTS / f"{name}-{k}.png").write_bytes(png)
+    drawn = float(np.mean(_gray(a) < 245))  # the white background vs the robot and the tool
+    assert drawn > 0.01, f"the 3D view looks blank ({drawn:.2%} drawn pixels)"
+    playing, paused = _changed(a, b), _changed(c, d)
+    assert playing > 0.0005, f"the replay does not animate ({playing:.4%} of the pixels changed in 1 s)"
+    assert paused < playing / 10, f"paused, the view still changes ({paused:.4%} vs {playing:.4%} playing)"
+    print(f"\n{name}: {playing:.3%} of the pixels changed in 1 s playing, {paused:.3%} paused")
+
+
+def test_replay_page_animates(browser_context: Any, recorded: tuple[Any, dict[str, Any]]) -> None:
+    ws, rec = recorded
+    page = browser_context.new_page()
+    page.set_viewport_size(VIEWPORT)  # small: SwiftShader renders every frame on the CPU
+    loaded: list[str] = []
+    page.on("console", lambda m: loaded.append(m.text) if "File loaded" in m.text else None)
+    try:
+        page.goto(f"{ws.api.url}{rec['replay_url']}?token={TOKEN}")
+        page.wait_for_selector("#player:not([hidden])", timeout=20_000)
+        page.frame_locator("#player").locator("canvas").first.wait_for(timeout=30_000)
+        _wait_page(page, lambda: bool(loaded), 30, "viser's client to load the .viser file")
+        assert rec["id"] in page.inner_text("header") and "telemetry.mcap" in page.inner_text("#downloads")
+        _check_animates(page, page.frame_locator("#player"), page.locator("#player").bounding_box(), "replay-page")
+    finally:
+        page.close()
+
+
+def test_exported_html_plays_from_disk(
+    browser_context: Any, recorded: tuple[Any, dict[str, Any]], tmp_path: Path
+) -> None:
+    ws, rec = recorded
+    html = tmp_path / "replay.html"
+    req = urllib.request.Request(f"{ws.api.url}{rec['downloads']['replay.html']}?token={TOKEN}")
+    with urllib.request.urlopen(req, timeout=60) as r:
+        html.write_bytes(r.read())
+    page = browser_context.new_page()
+    page.set_viewport_size(VIEWPORT)  # small: SwiftShader renders every frame on the CPU
+    loaded: list[str] = []
+    page.on("console", lambda m: loaded.append(m.text) if "Embedded data loaded" in m.text else None)
+    try:
+        page.goto(html.as_uri())
+        page.locator("canvas").first.wait_for(timeout=30_000)
+        _wait_page(page, lambda: bool(loaded), 30, "the embedded recording to load")
+        vp = page.viewport_size
+        box = {"x": 0, "y": 0, "width": vp["width"], "height": vp["height"]}
+        _check_animates(page, page, box, "replay-file")
+    finally:
+        page.close()
+
+
+def _wait_page(page: Any, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    t_end = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < t_end, f"timed out after {timeout_s} s waiting for {what}"
+        page.wait_for_timeout(50)
