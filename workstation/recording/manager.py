@@ -66,6 +66,7 @@ class RecordingInfo:
         gaps: periods the recorder missed (the source's history overran).
         mcap_bytes / viser_bytes: file sizes [bytes] (the ``.viser`` exists only once stopped).
         scene: a scene recording is (being) made.
+        recorder_cpu_s: CPU time of the telemetry recorder's thread [s] (known once stopped).
         started_by: who pressed record (a GUI client or an API client id).
         error: why it failed ("" if it did not).
     """
@@ -81,6 +82,7 @@ class RecordingInfo:
     scene: bool = False
     started_by: str | None = None
     error: str = ""
+    recorder_cpu_s: float = 0.0
     files: list[str] = field(default_factory=list)
 
     @property
@@ -170,6 +172,7 @@ class RecordingManager:
         info.frames = stats.frames
         info.gaps = sum(b - a - 1 for a, b in stats.gaps)
         info.mcap_bytes = sess.telemetry.size_bytes
+        info.recorder_cpu_s = sess.telemetry.cpu_s
         errors = [sess.telemetry.error] if sess.telemetry.error else []
         if sess.scene is not None:
             try:

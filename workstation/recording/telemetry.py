@@ -285,6 +285,8 @@ class TelemetryRecorder:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.started_wall_s = 0.0
+        #: CPU time the recorder thread used [s] (``time.thread_time``; the benchmark reports it).
+        self.cpu_s = 0.0
 
     def start(self) -> None:
         """Open the file and start recording from the source's latest snapshot (raises ``OSError``)."""
@@ -329,6 +331,7 @@ class TelemetryRecorder:
     def _run(self) -> None:
         w = self.writer
         assert w is not None
+        cpu0 = time.thread_time()
         try:
             while not self._stop.wait(self.poll_s):
                 self._drain()
@@ -337,6 +340,8 @@ class TelemetryRecorder:
             self._drain()
         except Exception as exc:  # noqa: BLE001 - reported by stop() / status, never kills the process
             self.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self.cpu_s = time.thread_time() - cpu0
 
     def stop(self, timeout_s: float = 5.0) -> WriterStats:
         """Write what is left, finish the file (summary section) and return the stats (idempotent)."""
