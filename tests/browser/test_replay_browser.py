@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import ARTIFACTS, free_port
+
+from tests.browser.conftest import ARTIFACTS, free_port
 
 TOKEN = "replay-test-token-0123456789"
 VIEWPORT = {"width": 640, "height": 440}

@@ -9,7 +9,8 @@ from pathlib import Path
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
-from conftest import run_cli
+
+from tests.recording.conftest import run_cli
 
 FIGURES = ("paths.png", "errors.png", "motion.png")
 

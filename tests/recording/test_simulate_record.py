@@ -7,8 +7,7 @@ import json
 import re
 from pathlib import Path
 
-from conftest import run_cli
-
+from tests.recording.conftest import run_cli
 from workstation.recording.reader import read_recording
 
 
