@@ -64,7 +64,7 @@ def test_health_needs_no_token_and_landing_page(api: Live) -> None:
     r = api.call("GET", "/health", token=None)
     assert r.status == 200 and r.body["status"] == "ok" and r.body["running"] and r.body["scene_port"] == 8080
     page = api.call("GET", "/", token=None)
-    assert page.status == 200 and "<html" in page.body and "/docs" in page.body and "recording issue" in page.body
+    assert page.status == 200 and "<html" in page.body and "/docs" in page.body and 'id="recordings"' in page.body
     js = api.call("GET", "/static/landing.js", token=None)
     assert js.status == 200 and "/api/v1/state" in js.body
     docs = api.call("GET", "/openapi.json", token=None)
