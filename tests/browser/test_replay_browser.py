@@ -40,16 +40,24 @@ def _api(ws: Any, method: str, path: str) -> Any:
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, dict[str, Any]]]:
+def recorded(tmp_path_factory: pytest.TempPathFactory, browser_context: Any) -> Iterator[tuple[Any, dict[str, Any]]]:
+    """A recording made with the GUI's Record / Stop recording buttons (the status line shows
+    the elapsed time and size meanwhile), checked through the API."""
     from workstation.service.serve import start_workstation
 
     folder = tmp_path_factory.mktemp("recordings")
     ws = start_workstation(port=free_port(), rate_hz=125.0, api_port=0, token=TOKEN, recordings_dir=str(folder))
+    gui = browser_context.new_page()
+    gui.set_viewport_size({"width": 900, "height": 600})
     try:
+        gui.goto(f"http://127.0.0.1:{ws.port}")
+        gui.get_by_role("button", name="Record", exact=True).click(timeout=60_000)
+        _wait_page(gui, lambda: ws.recordings.active is not None, 20, "the GUI's Record to start a recording")
+        rec = _api(ws, "GET", f"/recordings/{ws.recordings.active.id}")
+        assert rec["state"] == "recording" and rec["started_by"].startswith("client ")
         svc = ws.service
         svc.take_control("test")
         svc.enable("test")
-        rec = _api(ws, "POST", "/recordings")
         start = svc.snapshot()
         axis = np.asarray(start.entry_axis)
         side = np.cross(axis, [0.0, 1.0, 0.0])
@@ -58,11 +66,19 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, di
         _wait(lambda: float(np.linalg.norm(svc.snapshot().model_tip_m - target)) < 2e-4, 20, "the tip at the target")
         svc.set_target("test", start.model_tip_m)
         _wait(lambda: svc.snapshot().t_s - start.t_s > 4.0, 20, "4 s of recording")
-        done = _api(ws, "POST", f"/recordings/{rec['id']}/stop")
+        status = gui.locator("p", has_text="MB telemetry").first
+        status.wait_for(timeout=20_000)
+        assert rec["id"] in status.inner_text() and "MB telemetry" in status.inner_text()
+        gui.get_by_role("button", name="Stop recording", exact=True).click(timeout=30_000)
+        _wait_page(gui, lambda: ws.recordings.active is None, 30, "the GUI's Stop recording to finish it")
+        done = _api(ws, "GET", f"/recordings/{rec['id']}")
         svc.disable("test")
         assert done["state"] == "done" and "scene.viser" in done["files"], done
+        gui.close()
         yield ws, done
     finally:
+        if not gui.is_closed():
+            gui.close()
         ws.close()
 
 
