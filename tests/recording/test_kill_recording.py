@@ -46,6 +46,9 @@ def test_kill_9_leaves_a_readable_file(tmp_path: Path) -> None:
             if line.startswith("flushed "):
                 _, seq, t = line.split()
                 flushed.append((int(seq), float(t)))
+        # Kill between flushes, 1.2 s after the last flush we were told of: a writer that flushed
+        # less often than every second would lose more than 1 s here.
+        time.sleep(max(0.0, flushed[-1][1] + 1.2 - time.time()))
         os.kill(proc.pid, signal.SIGKILL)
         t_kill = time.time()
         proc.wait(10)
