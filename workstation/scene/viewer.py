@@ -478,7 +478,11 @@ class SceneViewer:
                 )
                 return
             path = self.scenario.path_array()
-            self._post(client, lambda c: svc.run_path(c, path, self.scenario.speed_m_s, self.scenario.closed))
+            speed, closed = self.scenario.speed_m_s, self.scenario.closed
+            ids: list[int] = []
+            posted = self._post(client, lambda c: ids.append(svc.run_path(c, path, speed, closed)))
+            if posted and self.recordings is not None:
+                self.recordings.note_path(ids[0], path, speed, closed)  # the path's waypoints into a recording
 
         stop.on_click(self._button(client, svc.stop_path))
         if self.recordings is not None:
