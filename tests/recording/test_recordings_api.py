@@ -72,3 +72,14 @@ def test_unknown_and_malformed_ids(live: Live) -> None:
     r = live.call("POST", "/recordings/not-an-id/stop")
     assert r.status == 422 and r.body["field"] == "path.rec_id"
     assert live.call("GET", "/recordings", token="wrong").status == 401
+
+
+def test_a_corrupt_recording_is_a_409_not_a_500(live: Live) -> None:
+    root = live.server.server.config.app.state.recordings.root
+    folder = root / "20000102-030405"
+    folder.mkdir()
+    (folder / "telemetry.mcap").write_bytes(b"not an mcap file at all")
+    listed = live.call("GET", "/recordings/20000102-030405")
+    assert listed.status == 200 and listed.body["state"] == "failed"  # never stopped: readable up to its last flush
+    r = live.call("GET", "/recordings/20000102-030405/files/frames.csv")
+    assert r.status == 409 and "cannot make frames.csv" in r.body["detail"], r.body

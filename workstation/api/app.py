@@ -62,6 +62,7 @@ from workstation.control.trajectory import Polyline
 from workstation.control.workspace import ToolWorkspace
 from workstation.recording import manager as rec_files
 from workstation.recording.manager import ID_PATTERN, RecordingBusyError, RecordingInfo, RecordingManager
+from workstation.recording.reader import RecordingError
 from workstation.service.control_service import ControlService, NotHolderError, ServiceError
 
 API_PREFIX = "/api/v1"
@@ -315,6 +316,7 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.api = api
+    app.state.recordings = recs
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
@@ -608,6 +610,8 @@ def create_app(
             return _rec_out(recs.start(started_by=cid))
         except RecordingBusyError as exc:
             raise ApiError(409, "conflict", str(exc)) from None
+        except OSError as exc:  # the recordings folder is not writable, the disk is full, ...
+            raise ApiError(409, "conflict", f"cannot start a recording: {exc}") from None
 
     @r.get("/recordings", response_model=list[RecordingOut], tags=["recordings"])
     def list_recordings() -> list[RecordingOut]:
@@ -671,6 +675,8 @@ def create_app(
             raise ApiError(409, "conflict", str(exc)) from None
         except KeyError:
             raise ApiError(404, "not_found", f"recording {rec_id} has no {name}", "path.name") from None
+        except (RecordingError, OSError) as exc:  # e.g. an unreadable MCAP: say so, never a 500
+            raise ApiError(409, "conflict", f"recording {rec_id}: cannot make {name}: {exc}") from None
         return FileResponse(path, media_type=_MEDIA[name], filename=f"{rec_id}-{name}")
 
     app.include_router(dl)

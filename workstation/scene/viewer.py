@@ -305,7 +305,11 @@ class SceneViewer:
             active = recs.active
             if active is None:
                 return
-            info = recs.stop(active.id)
+            try:
+                info = recs.stop(active.id)
+            except Exception as exc:  # noqa: BLE001 - e.g. the disk is full: tell, keep the GUI alive
+                client.add_notification("Recording not saved", str(exc), auto_close_seconds=8.0, color="red")
+                return
             client.add_notification(
                 "Recording saved",
                 f"{info.id}: {info.duration_s:.1f} s, {info.size_bytes / 1e6:.1f} MB — replay at /recordings/{info.id}",
