@@ -32,7 +32,8 @@ def test_kill_9_leaves_a_readable_file(tmp_path: Path) -> None:
         for line in proc.stdout:
             lines.put(line.strip())
 
-    threading.Thread(target=_pump, daemon=True).start()
+    pump = threading.Thread(target=_pump, daemon=True)
+    pump.start()
     flushed: list[tuple[int, float]] = []
     try:
         t_end = time.monotonic() + 60.0
@@ -56,6 +57,10 @@ def test_kill_9_leaves_a_readable_file(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
+        pump.join(5.0)  # EOF once the child is gone
+        for pipe in (proc.stdout, proc.stderr):
+            if pipe is not None:
+                pipe.close()
     assert proc.returncode == -signal.SIGKILL
 
     rec = read_recording(path)
