@@ -321,10 +321,11 @@ class TelemetryRecorder:
         for path_id, pts, speed, closed in paths:
             t_s = w.stats.last_t_s if w.stats.last_t_s is not None else 0.0
             w.write_path(t_s, path_id, pts, speed, closed)
-        for i, s in enumerate(snaps):
+        for s in snaps:
             w.write(s)
-            if i % 16 == 15:
-                time.sleep(0)  # let the loop thread take the GIL between batches
+            # Give the GIL up after every snapshot (~0.1 ms of work): a loop thread waking for its
+            # next period then waits at most that long, not the interpreter's 5 ms switch interval.
+            time.sleep(0)
         if snaps:
             self._seq = int(snaps[-1].seq)
 
