@@ -41,17 +41,24 @@ class Rig:
     def __init__(self, tmp: Path, k: int) -> None:
         self.host, self.group, self.port = unique_endpoints(k)
         self.q0 = docked_q(DEFAULT_ANATOMY.lesion_hole)
-        self.ur: Peer = ur_peer(self.host, self.q0[:6])
-        self.cable: Peer = cable_peer(self.group, self.port)
-        self.config_path = tmp / "hardware.toml"
-        self.config_path.write_text(hardware_toml(self.host, self.group, self.port))
-        self.svc = ControlProcess(rate_hz=RATE, hardware=load_hardware_config(self.config_path, RATE))
-        self.svc.start()
+        self.ur: Peer | None = None
+        self.cable: Peer | None = None
+        self.svc: ControlProcess | None = None
+        try:  # a failed start must not leave the peers running
+            self.ur = ur_peer(self.host, self.q0[:6])
+            self.cable = cable_peer(self.group, self.port)
+            self.config_path = tmp / "hardware.toml"
+            self.config_path.write_text(hardware_toml(self.host, self.group, self.port))
+            self.svc = ControlProcess(rate_hz=RATE, hardware=load_hardware_config(self.config_path, RATE))
+            self.svc.start()
+        except BaseException:
+            self.close()
+            raise
 
     def close(self) -> None:
-        self.svc.stop()
-        self.ur.close()
-        self.cable.close()
+        for part in (self.svc, self.ur, self.cable):
+            if part is not None:
+                part.stop() if isinstance(part, ControlProcess) else part.close()
 
 
 @pytest.fixture
