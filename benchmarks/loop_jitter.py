@@ -157,11 +157,16 @@ def _child(args: argparse.Namespace) -> None:
         finished = False
         while not finished:
             finished = done.wait(0.5)  # one last drain after ``done``
-            new = svc.snapshots_since(last)
-            if new:
-                lost[0] += new[0].seq - last - 1
-                snaps.extend((s.wall_s, s.period_s, s.target_m.tobytes(), s.reference_m.tobytes()) for s in new)
-                last = new[-1].seq
+            cols = svc.columns_since(last, ["wall_s", "period_s", "target_m", "reference_m"])
+            if len(cols["seq"]):
+                lost[0] += int(cols["seq"][0]) - last - 1 + int(np.sum(np.diff(cols["seq"]) - 1))
+                snaps.extend(
+                    (float(w), float(p), t.tobytes(), r.tobytes())
+                    for w, p, t, r in zip(
+                        cols["wall_s"], cols["period_s"], cols["target_m"], cols["reference_m"], strict=True
+                    )
+                )
+                last = int(cols["seq"][-1])
 
     drainer = threading.Thread(target=drain, daemon=True)
     drainer.start()

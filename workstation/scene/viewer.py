@@ -25,6 +25,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +40,7 @@ from workstation.headless.scenario import load_scenario
 from workstation.kinematics import urdf_model
 from workstation.kinematics.snake_physics import SnakePlant
 from workstation.scene import anatomy as anat
-from workstation.scene.urdf_pose import UrdfPoser
+from workstation.scene.urdf_pose import UrdfPoser, wxyz_from_matrix
 from workstation.service.control_service import ServiceError, Snapshot
 from workstation.service.loop_process import Service
 
@@ -53,6 +54,8 @@ TUBE_SIDES = 12
 GIZMO_QUIET_S = 0.5
 #: Seconds of history in the live plot and the tip trace.
 HISTORY_S = 10.0
+#: The snake tube is re-meshed when the cable moved more than this [m] (1 µm: invisible below).
+SNAKE_REMESH_M = 1e-6
 
 
 def tube_mesh(frames: FloatArray, radius_m: float, sides: int = TUBE_SIDES) -> tuple[FloatArray, NDArray[np.int32]]:
@@ -73,7 +76,9 @@ def tube_mesh(frames: FloatArray, radius_m: float, sides: int = TUBE_SIDES) -> t
     return verts, _tube_faces(K, sides)
 
 
+@lru_cache(maxsize=8)
 def _tube_faces(K: int, sides: int) -> NDArray[np.int32]:
+    """Faces of ``tube_mesh`` (cached: they depend only on the sizes; read-only)."""
     faces = []
     for k in range(K - 1):
         for j in range(sides):
@@ -84,7 +89,9 @@ def _tube_faces(K: int, sides: int) -> NDArray[np.int32]:
     for j in range(sides):
         faces.append((c0, (j + 1) % sides, j))
         faces.append((c1, last + j, last + (j + 1) % sides))
-    return np.array(faces, dtype=np.int32)
+    out = np.array(faces, dtype=np.int32)
+    out.flags.writeable = False
+    return out
 
 
 def rcm_color(distance_m: float, eps_m: float) -> tuple[int, int, int]:
@@ -248,9 +255,9 @@ class SceneViewer:
         self.poser.update(urdf_model.dh_to_urdf_cfg(q[:6]))
         T = self.service.robot.T_world_snakebase(q)
         p_flange = T[:3, 3] - self.service.robot.tool.flange_to_snakebase_m * T[:3, 2]
-        self.tool_frame.wxyz = vtf.SO3.from_matrix(T[:3, :3]).wxyz
+        self.tool_frame.wxyz = wxyz_from_matrix(T[:3, :3])
         self.tool_frame.position = p_flange
-        if abs(snap.cable_m - self._q_sdm_shown) > 1e-9:
+        if abs(snap.cable_m - self._q_sdm_shown) > SNAKE_REMESH_M:
             verts, _ = tube_mesh(self.plant.backbone(snap.cable_m), self.service.robot.tool.outer_diameter_m / 2)
             self.snake.vertices = verts.astype(np.float32)
             self._q_sdm_shown = snap.cable_m

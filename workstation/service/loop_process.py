@@ -237,6 +237,10 @@ class ControlProcess:
         """Every published snapshot newer than ``seq`` still in the ring (8 s), oldest first."""
         return self._ring.since(seq)
 
+    def columns_since(self, seq: int, names: Sequence[str]) -> dict[str, np.ndarray]:
+        """A few fields of every period newer than ``seq`` as arrays (``SnapshotRing.columns_since``)."""
+        return self._ring.columns_since(seq, names)
+
     @property
     def holder(self) -> str | None:
         """Who holds the control lease (exact: only requests through this proxy change it)."""

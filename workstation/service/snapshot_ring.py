@@ -168,6 +168,19 @@ class SnapshotRing:
                 out.append(snap)
         return out
 
+    def columns_since(self, seq: int, names: Sequence[str]) -> dict[str, np.ndarray]:
+        """Fields of every record newer than ``seq`` still in the ring, as arrays (oldest first;
+        ``"seq"`` always included) — no ``Snapshot`` objects, for monitors that need a few fields
+        of every period (a vectorized copy; records overwritten meanwhile are dropped)."""
+        c = self.count
+        ks = np.arange(max(seq + 1, c - self.n + 1), c, dtype=np.int64)
+        idx = ks % self.n
+        recs = self._records[idx]  # a copy (fancy indexing)
+        ok = self._seqs[idx] == ks  # each slot's seq after the copy: unchanged means intact
+        out = {name: np.array(recs[name][ok]) for name in names}
+        out["seq"] = ks[ok]
+        return out
+
 
 def _decode(rec: np.void) -> Snapshot:
     kw: dict[str, Any] = {}
