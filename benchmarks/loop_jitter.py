@@ -228,6 +228,47 @@ def _child(args: argparse.Namespace) -> None:
     print("DONE", flush=True)
 
 
+def _trivial_loop(args: argparse.Namespace) -> None:
+    """The machine's own floor: a loop that only sleeps to its deadlines (same schedule and
+    SCHED_FIFO priority as the control loop, ~150 µs of work a period), for ``--seconds``."""
+    import contextlib
+
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
+    T = 1.0 / args.rate
+    periods: list[float] = []
+    t0 = time.perf_counter()
+    k, last = 0, None
+    while time.perf_counter() - t0 < args.seconds:
+        now = time.perf_counter()
+        if last is not None:
+            periods.append(now - last)
+        last = now
+        x = 0.0
+        for i in range(3000):  # ~150 µs, like a controller step
+            x += i
+        k += 1
+        deadline = t0 + k * T
+        now = time.perf_counter()
+        if now > deadline:
+            k = int((now - t0) / T) + 1
+            deadline = t0 + k * T
+        if deadline - now - 3e-4 > 0:
+            time.sleep(deadline - now - 3e-4)
+        while time.perf_counter() < deadline:
+            pass
+    Path(args.out).write_text(json.dumps(periods))
+
+
+def _machine_baseline(args: argparse.Namespace) -> dict[str, float]:
+    with tempfile.TemporaryDirectory(prefix="sdm-floor-") as tmp:
+        out = Path(tmp) / "floor.json"
+        cmd = [sys.executable, __file__, "--trivial", "--rate", str(args.rate)]
+        cmd += ["--seconds", str(args.machine_baseline), "--out", str(out)]
+        subprocess.run(cmd, check=True)
+        return _period_stats(np.asarray(json.loads(out.read_text())), 1.0 / args.rate)
+
+
 # ------------------------------------------------------------------ the browsers (parent) --------
 class _Child:
     def __init__(self, args: argparse.Namespace, out: Path, role: str = "--child") -> None:
@@ -542,16 +583,33 @@ def main() -> None:
     ap.add_argument("--no-scene-thread", action="store_true", help="experiment: stop the scene update thread")
     ap.add_argument("--json", type=str, default="", help="also write the raw measurements here")
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument(
+        "--machine-baseline",
+        type=float,
+        default=20.0,
+        help="seconds of a trivial SCHED_FIFO loop first, alone: the machine's own floor (0 = skip)",
+    )
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--trivial", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", type=str, default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         _child(args)
         return
+    if args.trivial:
+        _trivial_loop(args)
+        return
+    floor = _machine_baseline(args) if args.machine_baseline > 0 else None
     data = _run(args)
     if args.json:
         Path(args.json).write_text(json.dumps(data))
-    report(analyse(data, args.rate), args)
+    r = analyse(data, args.rate)
+    if floor is not None:
+        r["loop"] = {
+            f"machine floor: trivial loop alone ({args.machine_baseline:g} s)": floor
+            | {"seconds": args.machine_baseline}
+        } | r["loop"]
+    report(r, args)
 
 
 if __name__ == "__main__":

@@ -51,7 +51,7 @@ class Workstation:
 
 #: Nice value ``serve`` asks for (below 0: ahead of ordinary programs, e.g. a browser's renderer
 #: on the same machine, so the scene and the API keep their rates; the loop is SCHED_FIFO anyway).
-SERVE_NICE = -5
+SERVE_NICE = -10
 
 
 def raise_priority(nice: int = SERVE_NICE) -> str:
