@@ -22,6 +22,7 @@ and gives the rest of the workstation a ``ControlProcess`` with the same public 
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import multiprocessing as mp
 import os
@@ -361,6 +362,11 @@ def _child_main(
             svc.estop("control link lost")
 
     svc.add_pre_tick(pre_tick)
+    # A full garbage collection walks every object (~80 000 after start-up: ~20 ms, a stall of
+    # ten 500 Hz periods). Freezing the start-up heap leaves the collector only what the loop
+    # allocates since (µs).
+    gc.collect()
+    gc.freeze()
     svc.start(fifo_priority)
     # This thread serves requests and so holds the GIL now and then: were it preempted by other
     # programs meanwhile, the SCHED_FIFO loop would wait for it (priority inversion). So it runs

@@ -9,6 +9,7 @@ the servers and exit 0.
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -99,6 +100,8 @@ def start_workstation(
     viewer = SceneViewer(server, service, scene_hz=scene_hz, recordings=recordings)
     viewer.start()
     ws = Workstation(service, server, viewer, recordings=recordings)
+    gc.collect()
+    gc.freeze()  # the start-up heap out of later full collections (~20 ms stalls of the scene and API)
     if api_port is not None:
         from workstation.api.app import create_app
 
