@@ -1,6 +1,7 @@
 """Recording overhead: control step p99 with and without recording at 500 Hz, and a 60 s demo's size.
 
-One ``ControlService`` at ``--rate`` Hz runs the seed lesion path over and over (motion enabled,
+One ``ControlProcess`` (the loop in its own process, as ``workstation serve`` runs it) at
+``--rate`` Hz runs the seed lesion path over and over (motion enabled,
 a step every period), with the workstation's viser server and scene thread running (as in
 ``workstation serve``: the baseline includes them). The run alternates phases of ``--phase``
 seconds: A (not recording) and B (recording: ``RecordingManager`` with telemetry + scene, the
@@ -37,13 +38,13 @@ import numpy as np
 from workstation.cli import SEED_SCENARIO
 from workstation.headless.scenario import load_scenario
 from workstation.recording.manager import RecordingManager
-from workstation.service.control_service import ControlService
+from workstation.service.loop_process import ControlProcess, Service
 
 
 class Collector:
     """Polls ``snapshots_since`` every 0.2 s (in every phase) and keeps (seq, t_s, step_us, period_s)."""
 
-    def __init__(self, svc: ControlService) -> None:
+    def __init__(self, svc: Service) -> None:
         self.svc = svc
         self.rows: list[tuple[int, float, float, float, str]] = []
         self._seq = svc.snapshot().seq
@@ -71,7 +72,7 @@ class Collector:
         return np.array([r[2] for r in rows]), np.array([r[3] for r in rows])
 
 
-def keep_path_running(svc: ControlService, stop: threading.Event) -> None:
+def keep_path_running(svc: Service, stop: threading.Event) -> None:
     sc = load_scenario(SEED_SCENARIO)
     path = sc.path_array()
     while not stop.wait(0.1):
@@ -93,7 +94,7 @@ def main() -> None:
 
     from workstation.scene.viewer import SceneViewer
 
-    svc = ControlService(rate_hz=args.rate)
+    svc = ControlProcess(rate_hz=args.rate)
     svc.start()
     server = viewer = None
     if not args.no_scene:

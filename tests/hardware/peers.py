@@ -107,6 +107,7 @@ lookahead_time_s = 0.03
 gain = 1000
 connect_timeout_s = 5.0
 rt_priority = 30  # ur_rtde's receive threads under SCHED_FIFO: on time on a busy machine
+watchdog_min_hz = 2.0  # the robot-side watchdog at 500 ms: a busy test machine starves the idle keep-alive
 stale_periods = 10  # 20 ms at 500 Hz: RTDE gaps of 5 ms are common on a loaded 2-core test machine;
                     # a killed peer is still seen at once (the connection closes)
 

@@ -190,7 +190,7 @@ def test_a_cable_fault_holds_the_arm_and_reset_recovers(rig: Rig) -> None:
     svc = rig.svc
     _start_moving(svc, dx_m=0.006)
     rig.cable.signal(signal.SIGUSR1)  # peer-only hook: the drive faults
-    faulted = wait_until(lambda: (s := svc.snapshot()).fault and s, 5, "the cable fault")
+    faulted = wait_until(lambda: "cable" in (s := svc.snapshot()).fault and s, 5, "the cable fault")
     assert not faulted.enabled and faulted.cable_link == "fault"
     # Nothing more is commanded: the arm settles on its last servo target (servoStop) and stays.
     wait_until(lambda: len(svc.snapshots_since(faulted.seq)) > int(0.3 * RATE), 5, "0.3 s")
@@ -216,8 +216,8 @@ def test_a_protective_stop_stops_motion_and_the_operator_resumes(rig: Rig) -> No
         dash.recv(1024)  # welcome line
         dash.sendall(b"peer protective stop\n")
         dash.recv(1024)
-    stopped = wait_until(lambda: (s := svc.snapshot()).fault and s, 5, "the protective stop")
-    assert not stopped.enabled and "protective" in stopped.fault
+    stopped = wait_until(lambda: "protective" in (s := svc.snapshot()).fault and s, 5, "the protective stop")
+    assert not stopped.enabled
     with pytest.raises(ServiceError, match="protective"):
         svc.enable(A)
     svc.reset_estop(A)  # unlocks the protective stop on the robot's dashboard
