@@ -11,6 +11,7 @@ from typing import TypeVar
 
 import pytest
 
+from tests.hardware.peers import wait_until
 from workstation.hardware.base import LinkState
 from workstation.hardware.cable_canopen import CableConfig, CanopenCable
 from workstation.peers.cable_peer import CablePeer
@@ -19,18 +20,6 @@ T = TypeVar("T")
 _channels = itertools.count()
 SPEED_M_S = 0.02  # fast moves keep the tests short
 SLACK_S = 0.25  # scheduling slack on a busy shared 2-core machine (status gaps of ~170 ms were seen)
-
-
-def wait_until(pred: Callable[[], T], timeout_s: float, what: str) -> T:
-    """Poll ``pred`` until it returns something truthy; fail with ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = pred()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.005)
 
 
 def _cable_threads() -> list[str]:

@@ -16,24 +16,13 @@ from typing import TypeVar
 
 import pytest
 
+from tests.hardware.peers import wait_until
 from workstation.hardware.base import LinkState
 from workstation.hardware.cable_canopen import CableConfig, CanopenCable
 
 ROOT = Path(__file__).resolve().parents[2]
 T = TypeVar("T")
 _n = itertools.count(1)
-
-
-def wait_until(pred: Callable[[], T], timeout_s: float, what: str) -> T:
-    """Poll ``pred`` until it returns something truthy; fail with ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = pred()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.005)
 
 
 class PeerProcess:

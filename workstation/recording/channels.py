@@ -24,6 +24,7 @@ import math
 from typing import Any
 
 from workstation.api.schemas import StateOut
+from workstation.kinematics.ur5 import JOINT_NAMES as UR5_JOINT_NAMES
 
 #: MCAP profile string of these files (empty = no ROS profile) and our metadata record's name.
 PROFILE = ""
@@ -39,15 +40,7 @@ EVENTS = "/events"
 PATHS = "/paths"
 
 #: Names of the joints in ``/joint_states`` (DH joints 1..6, then the cable).
-JOINT_NAMES = (
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
-    "q_sdm",
-)
+JOINT_NAMES = (*UR5_JOINT_NAMES, "q_sdm")
 
 #: The ``/state`` fields: exactly the API's ``StateOut`` (one typed schema for both).
 STATE_FIELDS: tuple[str, ...] = tuple(StateOut.model_fields)
