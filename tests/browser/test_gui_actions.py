@@ -1,0 +1,94 @@
+"""More of the GUI in real Chromium: click on the lesion to place the target, run / stop the
+lesion path, the re-dock confirmation while motion is enabled. Leaves the shared workstation
+released, disabled and un-latched for the other browser tests."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+from viser import _messages as vm
+
+from workstation.scene.anatomy import DEFAULT_ANATOMY, ray_hit_lesion
+
+_REMEMBER_WORKER = """
+(() => {
+  const post = Worker.prototype.postMessage;
+  Worker.prototype.postMessage = function (...args) { window.__viserWorker = this; return post.apply(this, args); };
+})();
+"""
+
+
+def _wait(cond: Callable[[], bool], timeout_s: float, what: str, page: Any) -> None:
+    t0 = time.monotonic()
+    while not cond():
+        if time.monotonic() - t0 > timeout_s:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        page.wait_for_timeout(20)
+
+
+@pytest.fixture(scope="module")
+def page(browser_context: Any, workstation: Any) -> Any:
+    pg = browser_context.new_page()
+    pg.add_init_script(_REMEMBER_WORKER)
+    pg.goto(f"http://127.0.0.1:{workstation.port}")
+    pg.get_by_role("button", name="Take control").wait_for(timeout=20_000)
+    pg.get_by_role("button", name="Take control", exact=True).click()
+    svc = workstation.service
+    _wait(lambda: svc.holder is not None, 20, "the lease", pg)
+    pg.get_by_role("checkbox").first.check()
+    _wait(lambda: svc.snapshot().enabled, 20, "motion enabled", pg)
+    yield pg
+    holder = svc.holder
+    if holder is not None:
+        svc.disable(holder)
+        svc.release_control(holder)
+    pg.close()
+
+
+def test_a_click_on_the_lesion_places_the_target_there(page: Any, workstation: Any) -> None:
+    R, c = DEFAULT_ANATOMY.lesion_frame()
+    origin = c - 0.2 * R[:, 2]  # outside, on the hole's side, looking along the hole axis
+    direction = R[:, 2]
+    hit = ray_hit_lesion(origin, direction)
+    assert hit is not None
+    msg = vm.SceneNodeClickMessage(
+        name="/anatomy/lesion",
+        instance_index=None,
+        ray_origin=tuple(float(v) for v in origin),
+        ray_direction=tuple(float(v) for v in direction),
+        screen_pos=(0.5, 0.5),
+        modifier=None,
+    )
+    page.evaluate("m => window.__viserWorker.postMessage({type: 'send', message: m})", msg.as_serializable_dict())
+    svc = workstation.service
+    _wait(lambda: float(np.linalg.norm(svc.snapshot().target_m - hit)) < 1e-9, 20, "the target at the hit", page)
+    assert svc.snapshot().mode in ("tracking", "idle", "hold")
+
+
+def test_run_and_stop_the_lesion_path_from_the_panel(page: Any, workstation: Any) -> None:
+    svc = workstation.service
+    page.get_by_role("button", name="Run lesion path", exact=True).click()
+    _wait(lambda: svc.snapshot().mode == "path" and svc.snapshot().path_id > 0, 20, "the path running", page)
+    pid = svc.snapshot().path_id
+    page.wait_for_timeout(500)
+    page.get_by_role("button", name="Stop path", exact=True).click()
+    _wait(lambda: svc.path_outcome(pid) is not None, 20, "the path stopped", page)
+    outcome = svc.path_outcome(pid)
+    assert outcome is not None and outcome[0] == "stopped"
+    assert svc.snapshot().path_id == 0 and svc.snapshot().enabled
+
+
+def test_redock_while_enabled_asks_first_and_cancel_keeps_moving(page: Any, workstation: Any) -> None:
+    svc = workstation.service
+    hole = svc.snapshot().hole_index
+    page.get_by_role("button", name="Re-dock", exact=True).click()
+    page.get_by_role("button", name="Cancel", exact=True).wait_for(timeout=20_000)  # the confirmation
+    assert svc.snapshot().enabled  # nothing happened yet
+    page.get_by_role("button", name="Cancel", exact=True).click()
+    page.get_by_role("button", name="Cancel", exact=True).wait_for(state="hidden", timeout=20_000)
+    snap = svc.snapshot()
+    assert snap.enabled and snap.hole_index == hole
