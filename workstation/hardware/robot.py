@@ -49,8 +49,9 @@ def _frozen(a: FloatArray) -> FloatArray:
     return out
 
 
-def link_fault(arm: ArmState, cable: CableState, max_age_s: float | None = None) -> str:
-    """Why the links forbid motion now, or "" (pure; the service shows this text)."""
+def link_fault(arm: ArmState, cable: CableState) -> str:
+    """Why the links forbid motion now, or "" (pure; the service shows this text). Staleness is
+    the drivers' own check: a stale stream is already a FAULT link."""
     reasons = []
     if arm.link not in _USABLE:
         reasons.append(f"arm link {arm.link.value}" + (f": {arm.fault}" if arm.fault else ""))
@@ -60,11 +61,6 @@ def link_fault(arm: ArmState, cable: CableState, max_age_s: float | None = None)
         reasons.append(f"arm robot mode {arm.robot_mode}")
     if cable.link not in _USABLE:
         reasons.append(f"cable link {cable.link.value}" + (f": {cable.fault}" if cable.fault else ""))
-    if max_age_s is not None and not reasons:
-        if arm.age_s() > max_age_s:
-            reasons.append(f"arm state is {arm.age_s() * 1e3:.0f} ms old")
-        if cable.age_s() > max_age_s:
-            reasons.append(f"cable state is {cable.age_s() * 1e3:.0f} ms old")
     return "; ".join(reasons)
 
 
@@ -96,20 +92,23 @@ class Robot:
         self.q_tolerance_rad = q_tolerance_rad
         self.kind = kind
         self.commands = 0
+        self._tip_cache: tuple[bytes, FloatArray] | None = None  # (q bytes, tip): one entry
 
     def connect(self) -> None:
         """Connect both drivers (blocking; failures leave the link in FAULT with the reason)."""
         self.arm.connect()
         self.cable.connect()
 
-    def read(self, max_age_s: float | None = None) -> RobotState:
+    def read(self) -> RobotState:
         """The latest combined state (never blocks beyond the drivers' short locks)."""
         a = self.arm.state()
         c = self.cable.state()
         q = np.concatenate([a.q_rad, [c.position_m]])
-        T = self.kinematics.T_world_snakebase(q)
-        tip = T[:3, :3] @ self.plant.tip(float(q[6])) + T[:3, 3]
-        return RobotState(_frozen(q), _frozen(tip), a, c, link_fault(a, c, max_age_s))
+        key = q.tobytes()
+        if self._tip_cache is None or self._tip_cache[0] != key:  # the loop reads the same q twice a period
+            T = self.kinematics.T_world_snakebase(q)
+            self._tip_cache = (key, _frozen(T[:3, :3] @ self.plant.tip(float(q[6])) + T[:3, 3]))
+        return RobotState(_frozen(q), self._tip_cache[1], a, c, link_fault(a, c))
 
     def command(self, q: FloatArray) -> None:
         """Send ``q`` (shape (7,)): joints to the arm, the cable to its drive."""

@@ -162,6 +162,13 @@ class Snapshot:
 HISTORY_LEN = 4096
 
 
+def checked_rate(rate_hz: float) -> float:
+    """The loop rate [Hz] if it is usable (1..1000 Hz), else ``ServiceError``."""
+    if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):
+        raise ServiceError(f"rate must be in [1, 1000] Hz, got {rate_hz}")
+    return float(rate_hz)
+
+
 @lru_cache(maxsize=16)
 def _dock_cached(hole_index: int, insertion_m: float, anatomy: Anatomy) -> tuple[float, ...]:
     robot = CoupledRobot(load_default())
@@ -216,9 +223,7 @@ class ControlService:
         q0: Sequence[float] | None = None,
         driver: Robot | None = None,
     ) -> None:
-        if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):
-            raise ServiceError(f"rate must be in [1, 1000] Hz, got {rate_hz}")
-        self.rate_hz = float(rate_hz)
+        self.rate_hz = checked_rate(rate_hz)
         self.period_s = 1.0 / self.rate_hz
         self.anatomy = anatomy
         self.holes = anatomy.holes()

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import math
 import multiprocessing as mp
 import os
 import signal
@@ -50,6 +49,7 @@ from workstation.service.control_service import (
     NotHolderError,
     ServiceError,
     Snapshot,
+    checked_rate,
 )
 from workstation.service.snapshot_ring import RING_LEN, SnapshotRing, buffer_bytes
 
@@ -106,9 +106,7 @@ class ControlProcess:
         call_timeout_s: float = 30.0,
         hardware: HardwareConfig | None = None,
     ) -> None:
-        if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):
-            raise ServiceError(f"rate must be in [1, 1000] Hz, got {rate_hz}")
-        self.rate_hz = float(rate_hz)
+        self.rate_hz = checked_rate(rate_hz)
         self.period_s = 1.0 / self.rate_hz
         self.anatomy = anatomy
         self.holes = anatomy.holes()
