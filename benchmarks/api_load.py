@@ -66,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--state-hz", type=float, default=100.0)
     p.add_argument("--target-hz", type=float, default=20.0)
+    p.add_argument(
+        "--no-rt", action="store_true", help="experiment with --host-workstation: scene and API at normal scheduling"
+    )
+    p.add_argument("--idle-poll", action="store_true", help="with --host-workstation: keep the loop's CPU from idling")
     args = p.parse_args(argv)
     if not (math.isfinite(args.seconds) and 0 < args.seconds <= 3600):
         raise SystemExit("--seconds must be in (0, 3600]")
@@ -129,7 +133,7 @@ def _host(args: argparse.Namespace) -> int:
     import subprocess
     import threading
 
-    from workstation.service.serve import raise_priority, start_workstation
+    from workstation.service.serve import SERVER_RT_PRIORITY, raise_priority, start_workstation
 
     def free() -> int:
         with socket.socket() as sk:
@@ -138,7 +142,14 @@ def _host(args: argparse.Namespace) -> int:
 
     token = "bench-" + os.urandom(8).hex()
     priority = raise_priority()
-    ws = start_workstation(port=free(), rate_hz=args.rate, api_port=free(), token=token)
+    ws = start_workstation(
+        port=free(),
+        rate_hz=args.rate,
+        api_port=free(),
+        token=token,
+        idle_poll=args.idle_poll,
+        server_rt_priority=None if args.no_rt else SERVER_RT_PRIORITY,
+    )
     svc = ws.service
     periods: list[float] = []
     lost = [0]
@@ -171,7 +182,8 @@ def _host(args: argparse.Namespace) -> int:
     err = np.abs(per - T) * 1e3
     print(
         f"control loop, every period during the run ({len(per)} periods at {args.rate:g} Hz, "
-        f"{svc.scheduling}, workstation {priority}, {lost[0]} not drained): period error median "
+        f"{svc.scheduling}, workstation {ws.server_scheduling}, {priority}, {lost[0]} not drained): "
+        "period error median "
         f"{np.median(err):.3f} ms, p99 {np.percentile(err, 99):.3f} ms, max {err.max():.2f} ms; "
         f"missed {np.mean(per > 1.5 * T) * 100:.3f} % ({int(np.sum(per > 1.5 * T))})"
     )

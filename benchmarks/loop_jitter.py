@@ -132,7 +132,7 @@ def _child(args: argparse.Namespace) -> None:
     """
     import socket
 
-    from workstation.service.serve import raise_priority, start_workstation
+    from workstation.service.serve import SERVER_RT_PRIORITY, raise_priority, start_workstation
 
     priority = raise_priority() if not args.no_nice else "nice 0"
     with socket.socket() as s:
@@ -144,6 +144,9 @@ def _child(args: argparse.Namespace) -> None:
         rate_hz=args.rate,
         scene_hz=args.scene_hz,
         fifo_priority=None if args.no_fifo else 40,
+        loop_cpu=args.loop_cpu,
+        idle_poll=args.idle_poll,
+        server_rt_priority=None if args.no_rt else SERVER_RT_PRIORITY,
     )
     svc = ws.service
     if args.no_scene_thread:
@@ -187,7 +190,7 @@ def _child(args: argparse.Namespace) -> None:
                 "tip": snap.model_tip_m.tolist(),
                 "axis": snap.entry_axis.tolist(),
                 "scheduling": svc.scheduling,
-                "priority": priority,
+                "priority": f"{ws.server_scheduling}, {priority}",
             }
         ),
         flush=True,
@@ -221,8 +224,9 @@ def _child(args: argparse.Namespace) -> None:
         "targets": targets,
         "received": received,
         "held_steps": held,
+        "scene_frames": list(ws.viewer.frame_log),  # type: ignore[attr-defined]
         "scheduling": svc.scheduling,
-        "priority": priority,
+        "priority": f"{ws.server_scheduling}, {priority}",
     }
     Path(args.out).write_text(json.dumps(out))
     print("DONE", flush=True)
@@ -233,6 +237,14 @@ def _trivial_loop(args: argparse.Namespace) -> None:
     SCHED_FIFO priority as the control loop, ~150 µs of work a period), for ``--seconds``."""
     import contextlib
 
+    from workstation.service.loop_cpu import IdlePoller, default_loop_cpu, pin_to_cpu
+
+    cpu = args.loop_cpu if args.loop_cpu is not None or not args.idle_poll else default_loop_cpu()
+    if cpu is not None:
+        pin_to_cpu(cpu)
+    poller = IdlePoller(cpu) if args.idle_poll and cpu is not None else None
+    if poller is not None:
+        poller.start()
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
     T = 1.0 / args.rate
@@ -257,14 +269,21 @@ def _trivial_loop(args: argparse.Namespace) -> None:
             time.sleep(deadline - now - 3e-4)
         while time.perf_counter() < deadline:
             pass
+    if poller is not None:
+        poller.stop()
     Path(args.out).write_text(json.dumps(periods))
+
+
+def _cpu_flags(args: argparse.Namespace) -> list[str]:
+    flags = [] if args.loop_cpu is None else ["--loop-cpu", str(args.loop_cpu)]
+    return flags + (["--idle-poll"] if args.idle_poll else [])
 
 
 def _machine_baseline(args: argparse.Namespace) -> dict[str, float]:
     with tempfile.TemporaryDirectory(prefix="sdm-floor-") as tmp:
         out = Path(tmp) / "floor.json"
         cmd = [sys.executable, __file__, "--trivial", "--rate", str(args.rate)]
-        cmd += ["--seconds", str(args.machine_baseline), "--out", str(out)]
+        cmd += ["--seconds", str(args.machine_baseline), "--out", str(out)] + _cpu_flags(args)
         subprocess.run(cmd, check=True)
         return _period_stats(np.asarray(json.loads(out.read_text())), 1.0 / args.rate)
 
@@ -279,8 +298,11 @@ class _Child:
             cmd.append("--no-scene-thread")
         if args.no_fifo:
             cmd.append("--no-fifo")
+        cmd += _cpu_flags(args)
         if args.no_nice:
             cmd.append("--no-nice")
+        if args.no_rt:
+            cmd.append("--no-rt")
         root = Path(__file__).resolve().parents[1]
         env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
@@ -461,6 +483,15 @@ def analyse(d: dict[str, Any], rate_hz: float) -> dict[str, Any]:
         )
     (t_ms, f_ms), (t_me, f_me) = m["measure_start"], m["measure_end"]
     server_fps = (f_me - f_ms) / (t_me - t_ms)
+    fr = np.asarray(d.get("scene_frames", []), dtype=float).reshape(-1, 3)
+    fr = fr[(fr[:, 0] >= t_ms) & (fr[:, 0] <= t_me)]
+    scene_thread = {
+        "frames": len(fr),
+        "late_med_ms": float(np.median(fr[:, 1]) * 1e3) if len(fr) else 0.0,
+        "late_p95_ms": float(np.percentile(fr[:, 1], 95) * 1e3) if len(fr) else 0.0,
+        "work_med_ms": float(np.median(fr[:, 2]) * 1e3) if len(fr) else 0.0,
+        "work_p95_ms": float(np.percentile(fr[:, 2], 95) * 1e3) if len(fr) else 0.0,
+    }
     # drag latency
     sends = np.asarray(d["sends"], dtype=float).reshape(-1, 4)
     tg = np.asarray(d["targets"], dtype=float).reshape(-1, 5)
@@ -486,6 +517,7 @@ def analyse(d: dict[str, Any], rate_hz: float) -> dict[str, Any]:
         "stalls": stalls,
         "clients": clients,
         "server_fps": server_fps,
+        "scene_thread": scene_thread,
         "drag": {
             "sends": len(sends),
             "send_rate": len(sends) / drag_s if drag_s > 0 else 0.0,
@@ -543,6 +575,11 @@ def report(r: dict[str, Any], args: argparse.Namespace) -> None:
             f"{c['scene_s_min_1s']:>8.0f} {c['gap_p99_ms']:>11.1f} {c['gap_max_ms']:>11.1f}"
         )
     print(f"{'server scene flushes':<38} {r['server_fps']:>10.1f}")
+    st = r["scene_thread"]
+    print(
+        f"scene thread: {st['frames']} frames; wake-up late median {st['late_med_ms']:.2f} ms, "
+        f"p95 {st['late_p95_ms']:.2f} ms; frame work median {st['work_med_ms']:.2f} ms, p95 {st['work_p95_ms']:.2f} ms"
+    )
     d = r["drag"]
     print(
         f"\ndrag latency: {d['sends']} gizmo updates sent ({d['send_rate']:.1f}/s), {d['matched']} matched to a "
@@ -578,8 +615,11 @@ def main() -> None:
     ap.add_argument("--radius-m", type=float, default=0.002, help="radius of the dragged circle [m]")
     ap.add_argument("--circle-s", type=float, default=4.0, help="time per circle [s]")
     ap.add_argument("--settle", type=float, default=2.0, help="wait after connecting before measuring [s]")
-    ap.add_argument("--no-nice", action="store_true", help="experiment: the workstation at nice 0 (serve asks -5)")
+    ap.add_argument("--no-nice", action="store_true", help="experiment: the workstation at nice 0 (serve asks -10)")
     ap.add_argument("--no-fifo", action="store_true", help="experiment: normal scheduling for the loop (no SCHED_FIFO)")
+    ap.add_argument(
+        "--no-rt", action="store_true", help="experiment: the scene's threads at normal scheduling (serve: SCHED_RR)"
+    )
     ap.add_argument("--no-scene-thread", action="store_true", help="experiment: stop the scene update thread")
     ap.add_argument("--json", type=str, default="", help="also write the raw measurements here")
     ap.add_argument("--verbose", action="store_true")
@@ -588,6 +628,12 @@ def main() -> None:
         type=float,
         default=20.0,
         help="seconds of a trivial SCHED_FIFO loop first, alone: the machine's own floor (0 = skip)",
+    )
+    ap.add_argument("--loop-cpu", type=int, default=None, help="pin the control process to this CPU")
+    ap.add_argument(
+        "--idle-poll",
+        action="store_true",
+        help="keep the loop's CPU from idling (a SCHED_IDLE poller; pins to the last CPU without --loop-cpu)",
     )
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--trivial", action="store_true", help=argparse.SUPPRESS)

@@ -32,6 +32,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="drive the real UR5 and cable motor (or their peers) with this config instead of the simulation",
     )
+    srv.add_argument(
+        "--loop-cpu",
+        type=int,
+        default=None,
+        metavar="N",
+        help="pin the control loop's process to CPU N (default: not pinned; with --idle-poll: the last CPU)",
+    )
+    srv.add_argument(
+        "--idle-poll",
+        action="store_true",
+        help="keep the loop's CPU from idling (for virtual machines, whose idle CPUs wake late for the "
+        "loop's timer; costs that CPU's idle time)",
+    )
     sim = sub.add_parser("simulate", help="run a scenario headless against the simulated plant snake")
     sim.add_argument(
         "scenario",
@@ -85,7 +98,17 @@ def _dispatch(args: argparse.Namespace) -> int:
         from workstation.service.serve import main_serve
 
         api_port = args.api_port if args.api_port > 0 else None
-        return main_serve(args.host, args.port, args.rate, args.api_host, api_port, args.lease_timeout, args.hardware)
+        return main_serve(
+            args.host,
+            args.port,
+            args.rate,
+            args.api_host,
+            api_port,
+            args.lease_timeout,
+            args.hardware,
+            loop_cpu=args.loop_cpu,
+            idle_poll=args.idle_poll,
+        )
     if args.command == "simulate":
         from workstation.headless.simulate import main_simulate
 

@@ -159,6 +159,8 @@ class SceneViewer:
         self.plant = SnakePlant()  # own instance: the plant's warm start is not shared with the loop
         self.scenario = load_scenario(SEED_SCENARIO)
         self.frames_sent = 0
+        #: The scene thread's last frames: (wall s at wake-up, wake-up lateness s, frame work s).
+        self.frame_log: deque[tuple[float, float, float]] = deque(maxlen=8192)
         self._panels: dict[int, _ClientPanel] = {}
         self._panels_lock = threading.Lock()
         self._history: deque[tuple[float, float, float]] = deque(maxlen=int(HISTORY_S * self.scene_hz) + 1)
@@ -587,6 +589,8 @@ class SceneViewer:
         k = 0
         t_next = time.perf_counter()
         while not self._stop.is_set():
+            t_wake = time.perf_counter()
+            late_s = t_wake - t_next
             snap = self.service.snapshot()
             if snap.seq != last_seq:
                 last_seq = snap.seq
@@ -602,6 +606,7 @@ class SceneViewer:
                             self._update_gui(snap, plot=k % 6 == 1)
                     self.server.flush()
                     self.frames_sent += 1
+                    self.frame_log.append((time.time(), late_s, time.perf_counter() - t_wake))
                 except Exception as exc:  # noqa: BLE001 - keep the scene thread alive, report once
                     if k < 3:
                         print(f"scene update failed: {exc!r}")

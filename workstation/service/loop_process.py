@@ -16,7 +16,9 @@ and gives the rest of the workstation a ``ControlProcess`` with the same public 
   or its parent process changes. **Lost child**: calls raise ``ServiceError`` and
   ``snapshot()`` reports mode "estop" with the reason in ``fault``.
 - **Scheduling**: the child's loop thread asks for ``SCHED_FIFO`` (``fifo_priority``); if the OS
-  refuses, it runs at normal priority; ``scheduling`` says which.
+  refuses, it runs at normal priority; ``scheduling`` says which. ``loop_cpu`` pins the child to
+  one CPU and ``idle_poll`` keeps that CPU from idling (for VMs, whose idle vCPUs wake late for
+  the loop's timer; see ``service/loop_cpu.py``).
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ from workstation.service.control_service import (
     Snapshot,
     checked_rate,
 )
+from workstation.service.loop_cpu import IdlePoller, check_cpu, default_loop_cpu, pin_to_cpu
 from workstation.service.snapshot_ring import RING_LEN, SnapshotRing, buffer_bytes
 
 FloatArray = NDArray[np.float64]
@@ -91,6 +94,10 @@ class ControlProcess:
         hardware: drive the real robot with these settings (``hardware.config``); the child
             builds and connects the drivers (ur_rtde's constructors block with the GIL held, so
             never in the workstation process). None: simulation.
+        loop_cpu: pin the child (its loop and request threads) to this CPU (None: not pinned;
+            ``ValueError`` if this process may not use it).
+        idle_poll: keep the loop's CPU from idling with an ``IdlePoller`` (``loop_cpu``);
+            pins to the last allowed CPU if ``loop_cpu`` is None.
     """
 
     def __init__(
@@ -105,8 +112,14 @@ class ControlProcess:
         start_timeout_s: float = 60.0,
         call_timeout_s: float = 30.0,
         hardware: HardwareConfig | None = None,
+        loop_cpu: int | None = None,
+        idle_poll: bool = False,
     ) -> None:
         self.rate_hz = checked_rate(rate_hz)
+        if idle_poll and loop_cpu is None:
+            loop_cpu = default_loop_cpu()
+        self.loop_cpu = None if loop_cpu is None else check_cpu(loop_cpu)
+        self.idle_poll = bool(idle_poll)
         self.period_s = 1.0 / self.rate_hz
         self.anatomy = anatomy
         self.holes = anatomy.holes()
@@ -154,7 +167,7 @@ class ControlProcess:
         parent, child = self._ctx.Pipe(duplex=True)
         proc = self._ctx.Process(
             target=_child_main,
-            args=(child, self._buf, self._params, self.fifo_priority, os.getpid(), self.hardware),
+            args=(child, self._buf, self._params, self.fifo_priority, os.getpid(), self.hardware, self._cpu),
             name="control-loop",
             daemon=True,
         )
@@ -162,6 +175,10 @@ class ControlProcess:
         child.close()
         self._proc, self._conn = proc, parent
         self._ready = False
+
+    @property
+    def _cpu(self) -> tuple[int | None, bool]:
+        return (self.loop_cpu, self.idle_poll)
 
     def wait_ready(self) -> None:
         """Wait until the launched child's loop runs (docking: seconds); ``ServiceError`` if it fails."""
@@ -335,16 +352,26 @@ def _child_main(
     fifo_priority: int | None,
     parent_pid: int,
     hardware: HardwareConfig | None = None,
+    cpu: tuple[int | None, bool] = (None, False),
 ) -> None:
     """The control process: build the service, publish every period into the ring, serve requests."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it stops us cleanly
     sys.setswitchinterval(2e-4)  # the request thread must not hold the GIL long when the loop wakes
     ring = SnapshotRing(buf)
+    loop_cpu, idle_poll = cpu
+    poller: IdlePoller | None = None
     try:
+        if loop_cpu is not None:
+            pin_to_cpu(loop_cpu)  # before any thread starts: they all inherit it
         if hardware is not None:
             params = {**params, "q0": None, "driver": _hardware_robot(hardware)}
         svc = ControlService(**params)
+        if idle_poll and loop_cpu is not None:
+            poller = IdlePoller(loop_cpu)  # from this (main) thread: the poller dies with it
+            poller.start()
     except Exception as exc:  # refuse to start with the reason, not a traceback in another process
+        if poller is not None:
+            poller.stop()
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
         return
     ring.write(svc.snapshot())
@@ -372,7 +399,8 @@ def _child_main(
     request_fifo = fifo_priority is not None and svc.scheduling.startswith("SCHED_FIFO")
     if request_fifo:
         _set_fifo(max(1, (fifo_priority or 2) - 1))
-    conn.send(("ready", svc.scheduling))
+    where = "" if loop_cpu is None else f", CPU {loop_cpu}" + (", idle-poll" if poller is not None else "")
+    conn.send(("ready", svc.scheduling + where))
     try:
         while not lost.is_set():
             if not conn.poll(0.2):
@@ -401,6 +429,8 @@ def _child_main(
             time.sleep(svc.period_s)
         svc.stop()
         svc.driver.close()  # hold, then release the links (servoStop + stopScript; the drive halts)
+        if poller is not None:
+            poller.stop()
 
 
 def _hardware_robot(cfg: HardwareConfig) -> Robot:

@@ -9,12 +9,14 @@ the servers and exit 0.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import os
 import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from types import FrameType
 
@@ -34,6 +36,8 @@ class Workstation:
     viewer: object
     api: ApiServer | None = None
     recordings: RecordingManager | None = None
+    #: How the scene, API and recording threads are scheduled ("SCHED_RR 1", "normal", or why not).
+    server_scheduling: str = "normal"
 
     @property
     def port(self) -> int:
@@ -65,6 +69,40 @@ def raise_priority(nice: int = SERVE_NICE) -> str:
     return f"nice {nice}"
 
 
+#: SCHED_RR priority ``serve`` asks for the scene, API and recording threads: above every
+#: ordinary program (two software-rendered browsers on the same 2 CPUs starve a nice −10 scene
+#: thread to ~20 frames/s; at SCHED_RR 1 it holds 30), far below the control loop (SCHED_FIFO 40)
+#: and its request thread (39). These threads use ~10 % of one CPU; the kernel keeps 5 % of every
+#: CPU for ordinary programs whatever real-time threads do.
+SERVER_RT_PRIORITY = 1
+
+
+@contextlib.contextmanager
+def realtime_threads(priority: int | None, report: list[str] | None = None) -> Iterator[None]:
+    """Threads started inside this block run at ``SCHED_RR priority`` (Linux threads inherit the
+    policy of the thread that starts them; so do the threads those start later); the calling
+    thread gets its own policy back on exit. ``priority`` None, or a refusal by the OS: no change.
+    Appends what happened ("SCHED_RR 1", or why not) to ``report``."""
+    before = None
+    if priority is not None:
+        try:
+            before = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            before = None
+            if report is not None:
+                report.append(f"SCHED_RR refused: {exc}")
+        else:
+            if report is not None:
+                report.append(f"SCHED_RR {priority}")
+    try:
+        yield
+    finally:
+        if before is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, before[0], before[1])
+
+
 def start_workstation(
     host: str = "127.0.0.1",
     port: int = 8080,
@@ -77,45 +115,56 @@ def start_workstation(
     fifo_priority: int | None = 40,
     hardware: HardwareConfig | None = None,
     recordings_dir: str | None = None,
+    loop_cpu: int | None = None,
+    idle_poll: bool = False,
+    server_rt_priority: int | None = None,
 ) -> Workstation:
     """Dock, start the loop, open the viser server and the scene, and the API if ``api_port`` is
     given (with ``token``, required then); returns when all run. ``fifo_priority``: SCHED_FIFO
     priority asked for the loop (None: normal scheduling). ``hardware``: drive the real robot
     (or the peers) with these settings instead of the simulation. Recordings (GUI and API) go to
-    ``recordings_dir`` (default ``recording.manager.default_recordings_dir()``)."""
+    ``recordings_dir`` (default ``recording.manager.default_recordings_dir()``). ``loop_cpu``,
+    ``idle_poll``: pin the control process to a CPU and keep it from idling (``ControlProcess``).
+    ``server_rt_priority``: run the scene, API and recording threads at this SCHED_RR priority
+    (``realtime_threads``; the control process is launched first, so it does not inherit it);
+    ``Workstation.server_scheduling`` says what the OS allowed."""
     import viser
 
     from workstation.scene.viewer import SceneViewer
 
-    service = ControlProcess(rate_hz=rate_hz, fifo_priority=fifo_priority, hardware=hardware)
+    service = ControlProcess(
+        rate_hz=rate_hz, fifo_priority=fifo_priority, hardware=hardware, loop_cpu=loop_cpu, idle_poll=idle_poll
+    )
+    if api_port is not None and token is None:
+        raise ValueError("the API needs a token")
     service.launch()  # the child docks while this process opens the scene server
-    try:
-        server = viser.ViserServer(host=host, port=port, label="SDM workstation", verbose=False)
-        service.wait_ready()
-    except (OSError, ServiceError):
-        service.stop()
-        raise
-    # Recording: reads the service through snapshot()/snapshots_since() only; records the scene too.
-    recordings = RecordingManager(service, recordings_dir or default_recordings_dir(), scene_server=server)
-    viewer = SceneViewer(server, service, scene_hz=scene_hz, recordings=recordings)
-    viewer.start()
-    ws = Workstation(service, server, viewer, recordings=recordings)
-    gc.collect()
-    gc.freeze()  # the start-up heap out of later full collections (~20 ms stalls of the scene and API)
-    if api_port is not None:
-        from workstation.api.app import create_app
-
-        if token is None:
-            ws.close()
-            raise ValueError("the API needs a token")
-        app = create_app(service, token, lease_timeout_s=lease_timeout_s, scene_port=ws.port, recordings=recordings)
-        api = ApiServer(app, api_host, api_port)
+    sched: list[str] = []
+    with realtime_threads(server_rt_priority, sched):
         try:
-            api.start()
-        except OSError:
-            ws.close()
+            server = viser.ViserServer(host=host, port=port, label="SDM workstation", verbose=False)
+            service.wait_ready()
+        except (OSError, ServiceError):
+            service.stop()
             raise
-        ws.api = api
+        # Recording: reads the service through snapshot()/snapshots_since() only; records the scene too.
+        recordings = RecordingManager(service, recordings_dir or default_recordings_dir(), scene_server=server)
+        viewer = SceneViewer(server, service, scene_hz=scene_hz, recordings=recordings)
+        viewer.start()
+        ws = Workstation(service, server, viewer, recordings=recordings, server_scheduling=", ".join(sched) or "normal")
+        gc.collect()
+        gc.freeze()  # the start-up heap out of later full collections (~20 ms stalls of the scene and API)
+        if api_port is not None:
+            from workstation.api.app import create_app
+
+            assert token is not None
+            app = create_app(service, token, lease_timeout_s=lease_timeout_s, scene_port=ws.port, recordings=recordings)
+            api = ApiServer(app, api_host, api_port)
+            try:
+                api.start()
+            except OSError:
+                ws.close()
+                raise
+            ws.api = api
     return ws
 
 
@@ -127,11 +176,20 @@ def main_serve(
     api_port: int | None = 8000,
     lease_timeout_s: float = 5.0,
     hardware_config: str | None = None,
+    loop_cpu: int | None = None,
+    idle_poll: bool = False,
 ) -> int:
     """CLI entry: run until SIGINT/SIGTERM; exit 0 after a clean shutdown (``api_port`` None: no API)."""
     from workstation.api.auth import TokenError, load_or_create_token
+    from workstation.service.loop_cpu import check_cpu
 
     t0 = time.perf_counter()
+    if loop_cpu is not None:
+        try:
+            check_cpu(loop_cpu)
+        except ValueError as exc:
+            print(f"error: --loop-cpu: {exc}", file=sys.stderr)
+            return 2
     hardware = None
     if hardware_config is not None:
         try:
@@ -162,6 +220,9 @@ def main_serve(
             token=token,
             lease_timeout_s=lease_timeout_s,
             hardware=hardware,
+            loop_cpu=loop_cpu,
+            idle_poll=idle_poll,
+            server_rt_priority=SERVER_RT_PRIORITY,
         )
     except OSError as exc:
         where = f"{host}:{port}" if api_port is None else f"{host}:{port} / {api_host}:{api_port}"
@@ -173,7 +234,8 @@ def main_serve(
     print(
         f"SDM workstation ready in {time.perf_counter() - t0:.1f} s: open http://{host}:{ws.port} "
         f"({'HARDWARE: ' + hardware.arm.host if hardware else 'simulated robot'}; "
-        f"control loop {rate_hz:g} Hz in its own process, {ws.service.scheduling}; scene and API {priority}; "
+        f"control loop {rate_hz:g} Hz in its own process, {ws.service.scheduling}; "
+        f"scene and API {ws.server_scheduling}, {priority}; "
         "Ctrl-C to quit)",
         flush=True,
     )

@@ -1,0 +1,132 @@
+"""The loop's CPU: pinning, the SCHED_IDLE poller that keeps the CPU awake, and that it never
+outlives the process that started it."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from workstation.scene.anatomy import DEFAULT_ANATOMY
+from workstation.service.control_service import docked_q
+from workstation.service.loop_cpu import IdlePoller, available_cpus, check_cpu, default_loop_cpu
+from workstation.service.loop_process import ControlProcess
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _gone(pid: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().split(") ")[-1].startswith("Z"):  # exited, not yet reaped
+                    return True
+        except FileNotFoundError:
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def _pollers_of(parent: int) -> list[int]:
+    """Pids of idle pollers whose parent is ``parent`` (scans /proc)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().split(") ")[-1].split()[1])
+        except (FileNotFoundError, ProcessLookupError, IndexError, ValueError):
+            continue
+        if ppid == parent and any(b"PR_SET_PDEATHSIG" in a for a in argv):
+            found.append(int(entry))
+    return found
+
+
+def test_check_cpu_names_the_allowed_cpus() -> None:
+    cpus = available_cpus()
+    assert check_cpu(cpus[0]) == cpus[0]
+    assert default_loop_cpu() == cpus[-1]
+    for bad in (max(cpus) + 1, -1, True):
+        with pytest.raises(ValueError, match=r"allowed: \["):
+            check_cpu(bad)  # type: ignore[arg-type]
+
+
+def test_poller_is_pinned_at_sched_idle_and_stops() -> None:
+    cpu = default_loop_cpu()
+    poller = IdlePoller(cpu)
+    poller.start()
+    try:
+        pid = poller.pid
+        assert pid is not None and poller.running
+        assert os.sched_getaffinity(pid) == {cpu}
+        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+        with open(f"/proc/{pid}/stat") as f:
+            utime_before = int(f.read().split(") ")[-1].split()[11])
+        time.sleep(0.5)
+        with open(f"/proc/{pid}/stat") as f:
+            utime_after = int(f.read().split(") ")[-1].split()[11])
+        assert utime_after > utime_before  # it spins when the CPU is otherwise idle
+    finally:
+        poller.stop()
+    assert not poller.running and _gone(pid, 5.0)
+    poller.stop()  # idempotent
+
+
+def test_poller_dies_with_a_killed_parent() -> None:
+    code = textwrap.dedent(
+        """
+        import sys, time
+        from workstation.service.loop_cpu import IdlePoller, default_loop_cpu
+        p = IdlePoller(default_loop_cpu())
+        p.start()
+        print(p.pid, flush=True)
+        time.sleep(60)
+        """
+    )
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert parent.stdout is not None
+        poller_pid = int(parent.stdout.readline())
+        assert not _gone(poller_pid, 0.2)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(5)
+        assert _gone(poller_pid, 5.0), "the poller outlived its killed parent"
+    finally:
+        parent.kill()
+        parent.wait(5)
+
+
+def test_control_process_pinned_with_a_poller() -> None:
+    cpu = default_loop_cpu()
+    p = ControlProcess(rate_hz=250.0, q0=docked_q(DEFAULT_ANATOMY.lesion_hole).tolist(), idle_poll=True)
+    assert p.loop_cpu == cpu
+    p.start()
+    try:
+        child = p.pid
+        assert child is not None
+        assert p.scheduling.endswith(f"CPU {cpu}, idle-poll"), p.scheduling
+        assert os.sched_getaffinity(child) == {cpu}
+        pollers = _pollers_of(child)
+        assert len(pollers) == 1 and os.sched_getaffinity(pollers[0]) == {cpu}
+        seq = p.snapshot().seq
+        time.sleep(0.2)
+        assert p.snapshot().seq > seq  # the loop runs
+    finally:
+        p.stop()
+    assert _gone(pollers[0], 5.0), "the poller outlived the control process"
+
+
+def test_control_process_refuses_a_cpu_it_may_not_use() -> None:
+    with pytest.raises(ValueError, match="loop CPU 4096"):
+        ControlProcess(rate_hz=125.0, loop_cpu=4096)
