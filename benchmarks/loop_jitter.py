@@ -602,7 +602,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="length of the drag window [s]")
     ap.add_argument("--rate", type=float, default=500.0, help="control loop rate [Hz]")
-    ap.add_argument("--scene-hz", type=float, default=30.0, help="scene update rate [Hz]")
+    ap.add_argument("--scene-hz", type=float, default=40.0, help="scene update rate [Hz] (serve's default 40)")
     ap.add_argument("--clients", type=int, default=2, help="Chromium clients (the first one drags)")
     ap.add_argument("--drag-hz", type=float, default=30.0, help="gizmo updates per second")
     ap.add_argument(

@@ -43,6 +43,7 @@ if str(ROOT) not in sys.path:
 
 from workstation.hardware.base import LinkState  # noqa: E402
 from workstation.hardware.ur_arm import UrArmConfig, UrRtdeArm  # noqa: E402
+from workstation.service.loop_cpu import IdlePoller, default_loop_cpu, pin_to_cpu  # noqa: E402
 
 Q0 = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 AMP_RAD = 0.2
@@ -102,6 +103,11 @@ def main() -> int:
     ap.add_argument("--rate", type=int, choices=(125, 500), default=500, help="control rate [Hz] (default 500)")
     ap.add_argument("--no-fifo", action="store_true", help="do not try SCHED_FIFO for the streaming loop")
     ap.add_argument("--priority", type=int, default=30, help="SCHED_FIFO priority of the loop (default 30)")
+    ap.add_argument(
+        "--idle-poll",
+        action="store_true",
+        help="pin the streaming loop to the last CPU and the peer to the first, each kept awake by a SCHED_IDLE poller",
+    )
     ap.add_argument("--save", default="", help="also write the peer's dump and the client's send times here (JSON)")
     args = ap.parse_args()
     period = 1.0 / args.rate
@@ -123,11 +129,13 @@ def main() -> int:
             ",".join(map(str, Q0)),
             "--max-trajectory",
             str(2 * n + 10_000),
-        ],
+        ]
+        + (["--idle-poll"] if args.idle_poll else []),
         cwd=ROOT,
         stdout=subprocess.PIPE,
     )
     arm = None
+    poller: IdlePoller | None = None
     try:
         assert peer.stdout is not None
         ready, _, _ = select.select([peer.stdout], [], [], 10.0)
@@ -135,6 +143,11 @@ def main() -> int:
         if not line.startswith("ready"):
             print(f"peer did not start: {line!r}", file=sys.stderr)
             return 1
+        if args.idle_poll:
+            cpu = default_loop_cpu()
+            pin_to_cpu(cpu)  # before ur_rtde starts its threads: they inherit it
+            poller = IdlePoller(cpu)
+            poller.start()
         rt = 0 if args.no_fifo else 10
         # staleness is counted here, not acted on: a 2-period fault would end the run on a busy machine
         arm = UrRtdeArm(UrArmConfig(host=host, rate_hz=args.rate, rt_priority=rt, stale_periods=250))
@@ -188,6 +201,8 @@ def main() -> int:
     finally:
         if arm is not None:
             arm.close()
+        if poller is not None:
+            poller.stop()
         peer.terminate()
         try:
             peer.wait(timeout=10)
@@ -200,7 +215,10 @@ def main() -> int:
     err_ms = np.abs(iv - period) * 1e3
     late_ms = (sent - (t0 + np.arange(n) * period)) * 1e3
     missed = int(np.sum(iv > 1.5 * period))
-    print(f"servoJ streaming against the UR peer ({controller}, {args.rate} Hz, {n} commands, {n * period:.1f} s)")
+    print(
+        f"servoJ streaming against the UR peer ({controller}, {args.rate} Hz, {n} commands, {n * period:.1f} s"
+        f"{', idle-poll' if args.idle_poll else ''})"
+    )
     print(f"  machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at the end (shared, noisy)")
     print(
         f"  SCHED_FIFO: loop {'yes' if prev is not None else 'no'}"

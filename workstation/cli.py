@@ -41,9 +41,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     srv.add_argument(
         "--idle-poll",
-        action="store_true",
-        help="keep the loop's CPU from idling (for virtual machines, whose idle CPUs wake late for the "
-        "loop's timer; costs that CPU's idle time)",
+        choices=["auto", "on", "off"],
+        default="auto",
+        help="keep the loop's CPU from idling: virtual machines wake an idle CPU milliseconds late for the "
+        "loop's timer; costs that CPU's idle time (default auto: on inside a VM)",
     )
     sim = sub.add_parser("simulate", help="run a scenario headless against the simulated plant snake")
     sim.add_argument(

@@ -15,7 +15,14 @@ import pytest
 
 from workstation.scene.anatomy import DEFAULT_ANATOMY
 from workstation.service.control_service import docked_q
-from workstation.service.loop_cpu import IdlePoller, available_cpus, check_cpu, default_loop_cpu
+from workstation.service.loop_cpu import (
+    IdlePoller,
+    available_cpus,
+    check_cpu,
+    default_loop_cpu,
+    resolve_idle_poll,
+    running_in_vm,
+)
 from workstation.service.loop_process import ControlProcess
 
 REPO = Path(__file__).resolve().parents[2]
@@ -130,3 +137,22 @@ def test_control_process_pinned_with_a_poller() -> None:
 def test_control_process_refuses_a_cpu_it_may_not_use() -> None:
     with pytest.raises(ValueError, match="loop CPU 4096"):
         ControlProcess(rate_hz=125.0, loop_cpu=4096)
+
+
+def test_running_in_vm_reads_the_hypervisor_flag(tmp_path: Path) -> None:
+    vm, metal = tmp_path / "vm", tmp_path / "metal"
+    vm.write_text("processor\t: 0\nflags\t\t: fpu vme sse2 hypervisor avx\n")
+    metal.write_text("processor\t: 0\nflags\t\t: fpu vme sse2 avx\nmodel name\t: hypervisor-lake\n")
+    nothing = str(tmp_path / "none")
+    assert running_in_vm(str(vm), nothing) is True
+    assert running_in_vm(str(metal), nothing) is False
+    assert running_in_vm(nothing, nothing) is False
+    (tmp_path / "xen").write_text("xen\n")
+    assert running_in_vm(str(metal), str(tmp_path / "xen")) is True
+
+
+def test_resolve_idle_poll() -> None:
+    assert resolve_idle_poll("on") is True and resolve_idle_poll("off") is False
+    assert resolve_idle_poll("auto") is running_in_vm()
+    with pytest.raises(ValueError, match="auto, on or off"):
+        resolve_idle_poll("yes")

@@ -13,6 +13,7 @@ import urllib.request
 from pathlib import Path
 
 from workstation.cli import build_parser
+from workstation.service.loop_cpu import running_in_vm
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -25,6 +26,34 @@ def test_serve_defaults_and_options() -> None:
     assert (a.api_host, a.api_port, a.lease_timeout) == ("127.0.0.1", 8000, 5.0)
     a = build_parser().parse_args(["serve", "--api-host", "0.0.0.0", "--api-port", "9002", "--lease-timeout", "2"])
     assert (a.api_host, a.api_port, a.lease_timeout) == ("0.0.0.0", 9002, 2.0)
+    assert (a.idle_poll, a.loop_cpu) == ("auto", None)
+    a = build_parser().parse_args(["serve", "--idle-poll", "off", "--loop-cpu", "0"])
+    assert (a.idle_poll, a.loop_cpu) == ("off", 0)
+
+
+def test_serve_refuses_a_cpu_it_cannot_use() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "workstation.cli", "serve", "--loop-cpu", "4096", "--api-port", "0"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and r.stderr.startswith("error: --loop-cpu: loop CPU 4096"), r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def _pollers() -> list[int]:
+    """Idle pollers running on this machine (``service.loop_cpu``)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                if b"PR_SET_PDEATHSIG" in f.read():
+                    found.append(int(entry))
+        except (OSError, ValueError):
+            continue
+    return found
 
 
 def _free_port() -> int:
@@ -57,6 +86,10 @@ def test_serve_prints_the_url_and_exits_cleanly_on_sigint(tmp_path: Path) -> Non
             if "REST API:" in line:
                 break
         text = "".join(lines)
+        # inside a VM (this CI's machines) the loop's CPU is kept awake by default; said so
+        assert ("idle-poll (a VM: --idle-poll off" in text) == running_in_vm(), text
+        assert "scene and API SCHED_RR 1" in text or "SCHED_RR refused" in text, text
+        assert len(_pollers()) == (1 if running_in_vm() else 0)
         assert f"open http://127.0.0.1:{port}" in text and f"http://127.0.0.1:{api_port}/api/v1" in text
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5) as resp:
             assert resp.status == 200 and b"<html" in resp.read().lower()  # viser's page is served
@@ -77,3 +110,7 @@ def test_serve_prints_the_url_and_exits_cleanly_on_sigint(tmp_path: Path) -> Non
             proc.kill()
     assert proc.returncode == 0, out
     assert "stopped." in out and "Traceback" not in out
+    deadline = time.monotonic() + 5
+    while _pollers() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _pollers() == []  # the poller went with the control process

@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import math
 import os
@@ -393,8 +394,10 @@ class UrPeer:
             self.pending_servoj: int | None = None  # arrived, not yet applied by a tick
             self.arrived_seq = -1  # number of the last servoJ package arrived (0-based)
             self.servo_seq = -1  # number of the servoJ package the joints follow
-            self.trajectory: list[tuple[float, list[float], int]] = []
-            self.servoj_log: list[tuple[float, list[float], float]] = []
+            # Rows are tuples of numbers, which the garbage collector stops tracking: a list of
+            # 60 000 rows holding lists made every full collection walk them (13 ms tick stalls).
+            self.trajectory: list[tuple[float, tuple[float, ...], int]] = []
+            self.servoj_log: list[tuple[float, tuple[float, ...], float]] = []
 
     def snapshot_stats(self) -> dict[str, Any]:
         with self.lock:
@@ -413,8 +416,8 @@ class UrPeer:
         with self.lock:  # copy quickly; build the dicts without holding up the controller tick
             traj = list(self.trajectory)
             servoj = list(self.servoj_log)
-        out["trajectory"] = [{"t": t, "q": q, "seq": s} for t, q, s in traj]
-        out["servoj"] = [{"t": t, "q": q, "dt": dt} for t, q, dt in servoj]
+        out["trajectory"] = [{"t": t, "q": list(q), "seq": s} for t, q, s in traj]
+        out["servoj"] = [{"t": t, "q": list(q), "dt": dt} for t, q, dt in servoj]
         return out
 
     def log(self, msg: str) -> None:
@@ -591,7 +594,7 @@ class UrPeer:
         self.pending_servoj = self.arrived_seq
         self.servoing = True
         if len(self.servoj_log) < self.cfg.max_trajectory:
-            self.servoj_log.append((now, [float(v) for v in self.in_double[0:6]], float(self.in_double[8])))
+            self.servoj_log.append((now, tuple(float(v) for v in self.in_double[0:6]), float(self.in_double[8])))
 
     def _apply_servoj(self) -> None:
         """The script's ``cmd == 11`` branch (lock held): the servo target := the q registers."""
@@ -627,7 +630,7 @@ class UrPeer:
                 self._script_step(now)
                 self._servo_step(now)
                 if self.program and len(self.trajectory) < self.cfg.max_trajectory:
-                    self.trajectory.append((now, list(self.q), self.servo_seq))
+                    self.trajectory.append((now, tuple(self.q), self.servo_seq))
                 conns = [c for c in self.conns if c.started and c.output is not None and tick % c.divider == 0]
                 values = self._output_values(now)
                 packages = [(c, _package(RTDE_DATA_PACKAGE, _pack_recipe(c.output, values))) for c in conns if c.output]
@@ -999,6 +1002,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", default="", help="write counters and trajectory as JSON here on exit")
     p.add_argument("--verbose", action="store_true", help="print protocol events to stderr")
     p.add_argument("--save-script", default="", help="write the last uploaded program (URScript) to this file")
+    p.add_argument("--cpu", type=int, default=None, metavar="N", help="pin the peer to CPU N (default: not pinned)")
+    p.add_argument(
+        "--idle-poll",
+        action="store_true",
+        help="keep the peer's CPU from idling, as a real controller's would not (virtual machines wake idle "
+        "CPUs late; pins to the first CPU without --cpu)",
+    )
     return p
 
 
@@ -1022,6 +1032,19 @@ def main(argv: list[str]) -> int:
         verbose=args.verbose,
         save_script=args.save_script,
     )
+    poller = None
+    if args.cpu is not None or args.idle_poll:
+        from workstation.service.loop_cpu import IdlePoller, available_cpus, pin_to_cpu
+
+        cpu = available_cpus()[0] if args.cpu is None else args.cpu
+        try:
+            pin_to_cpu(cpu)
+        except ValueError as exc:
+            print(f"error: --cpu: {exc}", file=sys.stderr)
+            return 2
+        if args.idle_poll:
+            poller = IdlePoller(cpu)  # from the main thread, which lives as long as the peer
+            poller.start()
     sys.setswitchinterval(0.0002)  # hand the GIL to a waking tick/socket thread quickly (default 5 ms)
     # All threads (they inherit it) under SCHED_FIFO where permitted, so that a busy machine delays
     # neither the controller tick nor the reading of inputs (a late reader would trip the watchdog).
@@ -1033,6 +1056,8 @@ def main(argv: list[str]) -> int:
         print(f"error: cannot bind {cfg.host}: {exc}", file=sys.stderr)
         peer.stop()
         return 1
+    gc.collect()
+    gc.freeze()  # the start-up heap out of later full collections (they would stall the tick)
 
     def _term(signum: int, frame: object) -> None:
         peer.stop_event.set()
@@ -1040,5 +1065,9 @@ def main(argv: list[str]) -> int:
     signal.signal(signal.SIGTERM, _term)
     signal.signal(signal.SIGINT, _term)
     print(f"ready {cfg.host} {cfg.controller} {cfg.rate_hz:g} Hz{' SCHED_FIFO' if fifo else ''}", flush=True)
-    peer.serve_forever()
+    try:
+        peer.serve_forever()
+    finally:
+        if poller is not None:
+            poller.stop()
     return 0

@@ -58,6 +58,11 @@ HISTORY_S = 10.0
 SNAKE_REMESH_M = 1e-6
 
 
+#: Scene frames per second the server sends by default: 40, so that every client receives at
+#: least 30 even when a frame or two is late (a frame costs ~1.5 ms of the scene thread).
+SCENE_HZ = 40.0
+
+
 def tube_mesh(frames: FloatArray, radius_m: float, sides: int = TUBE_SIDES) -> tuple[FloatArray, NDArray[np.int32]]:
     """Vertices and faces of a tube around backbone frames ``T_base_k`` (K, 4, 4), in the base frame.
 
@@ -149,7 +154,7 @@ class SceneViewer:
     """
 
     def __init__(
-        self, server: viser.ViserServer, service: Service, scene_hz: float = 30.0, recordings: Any = None
+        self, server: viser.ViserServer, service: Service, scene_hz: float = SCENE_HZ, recordings: Any = None
     ) -> None:
         self.server = server
         self.recordings = recordings

@@ -12,8 +12,9 @@ from other programs in the guest (any normal task preempts it at once, the SCHED
 above all), but the CPU stays busy and the timer arrives on time. This is the user-space
 equivalent of the ``idle=poll`` kernel option recommended for real-time KVM guests. It costs
 one CPU's worth of host time (and power on bare metal, where it is not needed: a bare-metal
-CPU wakes from idle in microseconds). So it is off by default and opt-in where the loop runs
-inside a VM (``workstation serve --idle-poll``).
+CPU wakes from idle in microseconds). So ``ControlProcess`` leaves it off unless asked, and
+``workstation serve --idle-poll auto`` (the default) turns it on only inside a VM
+(``running_in_vm``).
 
 The poller dies with the process that started it (``PR_SET_PDEATHSIG``), so a killed control
 process never leaves a spinning process behind.
@@ -43,6 +44,30 @@ while True:
     if os.getppid() != parent:
         break
 """
+
+
+def running_in_vm(cpuinfo: str = "/proc/cpuinfo", hypervisor: str = "/sys/hypervisor/type") -> bool:
+    """True if this Linux runs under a hypervisor: the x86 ``hypervisor`` CPU flag, or Xen's
+    ``/sys/hypervisor/type``. (Other architectures' VMs read as bare metal: then ask explicitly.)"""
+    try:
+        with open(cpuinfo) as f:
+            for line in f:
+                if line.startswith("flags") and "hypervisor" in line.split(":", 1)[-1].split():
+                    return True
+    except OSError:
+        pass
+    return os.path.exists(hypervisor)
+
+
+def resolve_idle_poll(choice: str) -> bool:
+    """``on`` / ``off`` / ``auto`` (on inside a VM) → whether to poll; ``ValueError`` otherwise."""
+    if choice == "on":
+        return True
+    if choice == "off":
+        return False
+    if choice == "auto":
+        return running_in_vm()
+    raise ValueError(f"idle poll must be auto, on or off, not {choice!r}")
 
 
 def available_cpus() -> list[int]:

@@ -23,6 +23,7 @@ from types import FrameType
 from workstation.api.server import ApiServer
 from workstation.hardware.config import ConfigError, HardwareConfig, load_hardware_config
 from workstation.recording.manager import RecordingManager, default_recordings_dir
+from workstation.scene.viewer import SCENE_HZ
 from workstation.service.control_service import ServiceError
 from workstation.service.loop_process import ControlProcess
 
@@ -107,7 +108,7 @@ def start_workstation(
     host: str = "127.0.0.1",
     port: int = 8080,
     rate_hz: float = 125.0,
-    scene_hz: float = 30.0,
+    scene_hz: float = SCENE_HZ,
     api_host: str = "127.0.0.1",
     api_port: int | None = None,
     token: str | None = None,
@@ -177,13 +178,18 @@ def main_serve(
     lease_timeout_s: float = 5.0,
     hardware_config: str | None = None,
     loop_cpu: int | None = None,
-    idle_poll: bool = False,
+    idle_poll: str = "auto",
 ) -> int:
     """CLI entry: run until SIGINT/SIGTERM; exit 0 after a clean shutdown (``api_port`` None: no API)."""
     from workstation.api.auth import TokenError, load_or_create_token
-    from workstation.service.loop_cpu import check_cpu
+    from workstation.service.loop_cpu import check_cpu, resolve_idle_poll
 
     t0 = time.perf_counter()
+    try:
+        poll = resolve_idle_poll(idle_poll)
+    except ValueError as exc:
+        print(f"error: --idle-poll: {exc}", file=sys.stderr)
+        return 2
     if loop_cpu is not None:
         try:
             check_cpu(loop_cpu)
@@ -221,7 +227,7 @@ def main_serve(
             lease_timeout_s=lease_timeout_s,
             hardware=hardware,
             loop_cpu=loop_cpu,
-            idle_poll=idle_poll,
+            idle_poll=poll,
             server_rt_priority=SERVER_RT_PRIORITY,
         )
     except OSError as exc:
@@ -234,7 +240,8 @@ def main_serve(
     print(
         f"SDM workstation ready in {time.perf_counter() - t0:.1f} s: open http://{host}:{ws.port} "
         f"({'HARDWARE: ' + hardware.arm.host if hardware else 'simulated robot'}; "
-        f"control loop {rate_hz:g} Hz in its own process, {ws.service.scheduling}; "
+        f"control loop {rate_hz:g} Hz in its own process, {ws.service.scheduling}"
+        f"{' (a VM: --idle-poll off to let that CPU idle)' if poll and idle_poll == 'auto' else ''}; "
         f"scene and API {ws.server_scheduling}, {priority}; "
         "Ctrl-C to quit)",
         flush=True,
