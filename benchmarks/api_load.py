@@ -69,7 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--no-rt", action="store_true", help="experiment with --host-workstation: scene and API at normal scheduling"
     )
-    p.add_argument("--idle-poll", action="store_true", help="with --host-workstation: keep the loop's CPU from idling")
+    p.add_argument(
+        "--idle-poll",
+        choices=["auto", "on", "off"],
+        default="auto",
+        help="with --host-workstation: keep the loop's CPU from idling, as serve does (default auto: on in a VM)",
+    )
     args = p.parse_args(argv)
     if not (math.isfinite(args.seconds) and 0 < args.seconds <= 3600):
         raise SystemExit("--seconds must be in (0, 3600]")
@@ -133,6 +138,7 @@ def _host(args: argparse.Namespace) -> int:
     import subprocess
     import threading
 
+    from workstation.service.loop_cpu import resolve_idle_poll
     from workstation.service.serve import SERVER_RT_PRIORITY, raise_priority, start_workstation
 
     def free() -> int:
@@ -147,7 +153,7 @@ def _host(args: argparse.Namespace) -> int:
         rate_hz=args.rate,
         api_port=free(),
         token=token,
-        idle_poll=args.idle_poll,
+        idle_poll=resolve_idle_poll(args.idle_poll),
         server_rt_priority=None if args.no_rt else SERVER_RT_PRIORITY,
     )
     svc = ws.service

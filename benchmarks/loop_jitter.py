@@ -45,6 +45,10 @@ from typing import Any
 import numpy as np
 
 from workstation.scene.chromium import CHROMIUM, CHROMIUM_ARGS
+from workstation.service.loop_cpu import default_loop_cpu, resolve_idle_poll
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import stall_trace  # noqa: E402  (benchmarks/stall_trace.py)
 
 #: Scene-node messages (what a scene frame consists of); GUI messages are not counted as scene updates.
 _SCENE_TYPES = [
@@ -274,16 +278,17 @@ def _trivial_loop(args: argparse.Namespace) -> None:
     Path(args.out).write_text(json.dumps(periods))
 
 
-def _cpu_flags(args: argparse.Namespace) -> list[str]:
+def _cpu_flags(args: argparse.Namespace, idle_poll: bool | None = None) -> list[str]:
     flags = [] if args.loop_cpu is None else ["--loop-cpu", str(args.loop_cpu)]
-    return flags + (["--idle-poll"] if args.idle_poll else [])
+    poll = args.idle_poll if idle_poll is None else idle_poll
+    return flags + ["--idle-poll", "on" if poll else "off"]
 
 
-def _machine_baseline(args: argparse.Namespace) -> dict[str, float]:
+def _machine_baseline(args: argparse.Namespace, idle_poll: bool) -> dict[str, float]:
     with tempfile.TemporaryDirectory(prefix="sdm-floor-") as tmp:
         out = Path(tmp) / "floor.json"
         cmd = [sys.executable, __file__, "--trivial", "--rate", str(args.rate)]
-        cmd += ["--seconds", str(args.machine_baseline), "--out", str(out)] + _cpu_flags(args)
+        cmd += ["--seconds", str(args.machine_baseline), "--out", str(out)] + _cpu_flags(args, idle_poll)
         subprocess.run(cmd, check=True)
         return _period_stats(np.asarray(json.loads(out.read_text())), 1.0 / args.rate)
 
@@ -632,30 +637,66 @@ def main() -> None:
     ap.add_argument("--loop-cpu", type=int, default=None, help="pin the control process to this CPU")
     ap.add_argument(
         "--idle-poll",
-        action="store_true",
-        help="keep the loop's CPU from idling (a SCHED_IDLE poller; pins to the last CPU without --loop-cpu)",
+        choices=["auto", "on", "off"],
+        default="auto",
+        help="keep the loop's CPU from idling, as serve does (a SCHED_IDLE poller on the loop's CPU; "
+        "default auto: on inside a VM)",
+    )
+    ap.add_argument(
+        "--trace",
+        default="",
+        metavar="FILE",
+        help="record the kernel's scheduler trace on the loop's CPU into FILE (root) and say why each missed "
+        "period of the drag window was missed",
     )
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--trivial", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", type=str, default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    args.idle_poll = resolve_idle_poll(args.idle_poll)  # the same choice as ``serve``
     if args.child:
         _child(args)
         return
     if args.trivial:
         _trivial_loop(args)
         return
-    floor = _machine_baseline(args) if args.machine_baseline > 0 else None
-    data = _run(args)
+    floors: dict[str, dict[str, float]] = {}
+    if args.machine_baseline > 0:  # the machine's floor as configured, and (idle-poll on) without the poller
+        for poll in [False, True] if args.idle_poll else [False]:
+            name = f"machine floor: trivial loop{', idle-poll' if poll else ' alone'}"
+            floors[name] = _machine_baseline(args, poll) | {"seconds": args.machine_baseline}
+    if args.trace:
+        why = stall_trace.available()
+        if why is not None:
+            print(f"error: --trace: {why}", file=sys.stderr)
+            raise SystemExit(2)
+        cpus = [args.loop_cpu if args.loop_cpu is not None else default_loop_cpu()] if args.idle_poll else []
+        with stall_trace.kernel_trace(cpus or sorted(os.sched_getaffinity(0)), Path(args.trace)):
+            data = _run(args)
+    else:
+        data = _run(args)
     if args.json:
         Path(args.json).write_text(json.dumps(data))
     r = analyse(data, args.rate)
-    if floor is not None:
-        r["loop"] = {
-            f"machine floor: trivial loop alone ({args.machine_baseline:g} s)": floor
-            | {"seconds": args.machine_baseline}
-        } | r["loop"]
+    r["loop"] = floors | r["loop"]
     report(r, args)
+    if args.trace:
+        _report_trace(data, args)
+
+
+def _report_trace(data: dict[str, Any], args: argparse.Namespace) -> None:
+    """The drag window's missed periods, sorted by what the kernel trace shows (``stall_trace``)."""
+    off = time.time() - time.monotonic()  # snapshots carry wall time, the trace the monotonic clock
+    t0, t1 = data["marks"]["measure_start"][0], data["marks"]["measure_end"][0]
+    rows = [(w - off, p) for w, p in zip(data["period_wall"], data["periods"], strict=True) if t0 <= w <= t1]
+    a = stall_trace.attribute(Path(args.trace), [w for w, _ in rows], [p for _, p in rows], 1.0 / args.rate)
+    held = ", ".join(f"{n} {c}" for n, c in a.held_by.most_common(4))
+    print(
+        f"\nkernel trace ({args.trace}): {a.missed} missed periods in the drag window: "
+        f"{a.silent} with the loop's CPU silent > 2.5 ms (no timer tick or interrupt delivered: the vCPU not "
+        f"running), {a.held} woken on time but another task kept the CPU > 1 ms ({held or '-'}), {a.other} other; "
+        f"longest silence {a.longest_silence_s * 1e3:.1f} ms"
+    )
 
 
 if __name__ == "__main__":

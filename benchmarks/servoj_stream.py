@@ -43,7 +43,7 @@ if str(ROOT) not in sys.path:
 
 from workstation.hardware.base import LinkState  # noqa: E402
 from workstation.hardware.ur_arm import UrArmConfig, UrRtdeArm  # noqa: E402
-from workstation.service.loop_cpu import IdlePoller, default_loop_cpu, pin_to_cpu  # noqa: E402
+from workstation.service.loop_cpu import IdlePoller, default_loop_cpu, pin_to_cpu, resolve_idle_poll  # noqa: E402
 
 Q0 = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 AMP_RAD = 0.2
@@ -105,11 +105,14 @@ def main() -> int:
     ap.add_argument("--priority", type=int, default=30, help="SCHED_FIFO priority of the loop (default 30)")
     ap.add_argument(
         "--idle-poll",
-        action="store_true",
-        help="pin the streaming loop to the last CPU and the peer to the first, each kept awake by a SCHED_IDLE poller",
+        choices=["auto", "on", "off"],
+        default="auto",
+        help="pin the streaming loop to the last CPU and the peer to the first, each kept awake by a SCHED_IDLE "
+        "poller (default auto: on inside a VM, as serve does)",
     )
     ap.add_argument("--save", default="", help="also write the peer's dump and the client's send times here (JSON)")
     args = ap.parse_args()
+    args.idle_poll = resolve_idle_poll(args.idle_poll)
     period = 1.0 / args.rate
     n = int(round(args.seconds * args.rate))
     host = free_loopback()
