@@ -92,3 +92,46 @@ def test_redock_while_enabled_asks_first_and_cancel_keeps_moving(page: Any, work
     page.get_by_role("button", name="Cancel", exact=True).wait_for(state="hidden", timeout=20_000)
     snap = svc.snapshot()
     assert snap.enabled and snap.hole_index == hole
+
+
+def test_the_live_plot_draws_and_moves(page: Any, workstation: Any) -> None:
+    import io
+
+    from PIL import Image
+
+    plot = page.locator(".uplot canvas").first
+    plot.wait_for(timeout=20_000)
+    plot.scroll_into_view_if_needed()
+    first = plot.screenshot()
+    gray = np.asarray(Image.open(io.BytesIO(first)).convert("L"), dtype=float)
+    assert np.mean(np.abs(gray - np.median(gray)) > 30) > 0.005, "the plot looks empty"
+    # move the tip (the plot's time axis is relative: a robot at rest draws the same picture)
+    svc = workstation.service
+    holder = svc.holder
+    assert holder is not None
+    snap = svc.snapshot()
+    side = np.cross(np.asarray(snap.entry_axis), [0.0, 1.0, 0.0])
+    svc.set_target(holder, np.asarray(snap.model_tip_m) + 0.004 * side / np.linalg.norm(side))
+    _wait(lambda: plot.screenshot() != first, 20, "the plot to change", page)
+    svc.set_target(holder, snap.model_tip_m)
+
+
+def test_confirming_a_redock_disables_and_docks_into_the_chosen_hole(page: Any, workstation: Any) -> None:
+    svc = workstation.service
+    start = svc.snapshot().hole_index
+    other = (start + 1) % len(svc.holes)
+    assert svc.snapshot().enabled
+    page.get_by_label("Screw hole").click()  # viser's dropdown (a Mantine select)
+    page.get_by_role("option", name=svc.holes[other].name, exact=True).click()
+    page.get_by_role("button", name="Re-dock", exact=True).click()
+    page.get_by_role("button", name="Disable and re-dock", exact=True).click()
+    _wait(lambda: not svc.snapshot().enabled, 20, "motion disabled", page)
+    _wait(lambda: svc.snapshot().hole_index == other, 60, "docked into the other hole", page)
+    snap = svc.snapshot()
+    hole = svc.holes[other]
+    assert float(np.linalg.norm(np.cross(np.asarray(snap.rcm_m) - hole.point_m, hole.axis))) < 1e-6
+    assert snap.rcm_distance_m < snap.eps_m  # the shaft passes through the new hole's RCM
+    holder = svc.holder
+    assert holder is not None
+    svc.redock(holder, start)  # leave the shared workstation where the other tests expect it
+    _wait(lambda: svc.snapshot().hole_index == start, 60, "docked back", page)

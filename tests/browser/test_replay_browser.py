@@ -187,3 +187,29 @@ def _wait_page(page: Any, cond: Callable[[], bool], timeout_s: float, what: str)
     while not cond():
         assert time.monotonic() < t_end, f"timed out after {timeout_s} s waiting for {what}"
         page.wait_for_timeout(50)
+
+
+def test_landing_page_shows_the_state_and_links(browser_context: Any, recorded: tuple[Any, dict[str, Any]]) -> None:
+    """The API's landing page in Chromium: with the token it shows the live state (an e-stop
+    appears within its polling), links to the 3D view, the docs and the recordings."""
+    ws, rec = recorded
+    page = browser_context.new_page()
+    try:
+        page.goto(f"{ws.api.url}/?token={TOKEN}")
+        _wait_page(page, lambda: page.locator("#mode").inner_text() not in ("–", ""), 20, "the state")
+        assert page.locator("#estop").inner_text() == "clear"
+        assert page.locator("#holder").inner_text() == (ws.service.holder or "nobody")
+        assert page.locator("#scene-link").get_attribute("href") == f"http://127.0.0.1:{ws.port}"
+        assert page.locator("a[href='/docs']").count() >= 1
+        _wait_page(page, lambda: rec["id"] in page.locator("#recording-list").inner_text(), 20, "the recording")
+        ws.service.estop()
+        _wait_page(page, lambda: page.locator("#estop").inner_text() == "LATCHED", 20, "the e-stop shown")
+        assert page.locator("#mode").inner_text().startswith("estop")
+    finally:
+        holder = ws.service.holder
+        if holder is None:
+            ws.service.take_control("landing-test")
+        ws.service.reset_estop(holder or "landing-test")
+        if holder is None:
+            ws.service.release_control("landing-test")
+        page.close()

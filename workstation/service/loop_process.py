@@ -167,7 +167,15 @@ class ControlProcess:
         parent, child = self._ctx.Pipe(duplex=True)
         proc = self._ctx.Process(
             target=_child_main,
-            args=(child, self._buf, self._params, self.fifo_priority, os.getpid(), self.hardware, self._cpu),
+            args=(
+                child,
+                self._buf,
+                self._params,
+                self.fifo_priority,
+                os.getpid(),
+                self.hardware,
+                (self.loop_cpu, self.idle_poll),
+            ),
             name="control-loop",
             daemon=True,
         )
@@ -175,10 +183,6 @@ class ControlProcess:
         child.close()
         self._proc, self._conn = proc, parent
         self._ready = False
-
-    @property
-    def _cpu(self) -> tuple[int | None, bool]:
-        return (self.loop_cpu, self.idle_poll)
 
     def wait_ready(self) -> None:
         """Wait until the launched child's loop runs (docking: seconds); ``ServiceError`` if it fails."""
