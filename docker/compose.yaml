@@ -28,7 +28,7 @@ services:
       ["workstation", "serve", "--host", "0.0.0.0", "--api-host", "0.0.0.0", "--rate", "500",
        "--hardware", "docker/hardware-ursim.toml"]
     cap_add:
-      - SYS_NICE  # SCHED_FIFO for the control loop, nice -5 for the servers
+      - SYS_NICE  # SCHED_FIFO for the control loop, SCHED_RR 1 and nice -10 for the servers
     ports:
       - "127.0.0.1:8080:8080"
       - "127.0.0.1:8000:8000"

@@ -18,15 +18,16 @@ ROOT = Path(__file__).resolve().parents[2]
 T = TypeVar("T")
 
 
-def wait_until(pred: Callable[[], T], timeout_s: float, what: str) -> T:
-    """Poll ``pred`` until truthy; fail naming ``what`` after ``timeout_s``."""
+def wait_until(pred: Callable[[], T], timeout_s: float, what: str, state: Callable[[], object] | None = None) -> T:
+    """Poll ``pred`` until truthy; fail naming ``what`` (and ``state()``, what was seen) after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while True:
         value = pred()
         if value:
             return value
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+            seen = f"; last seen: {state()}" if state is not None else ""
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}{seen}")
         time.sleep(0.005)
 
 

@@ -207,6 +207,11 @@ def test_a_cable_fault_holds_the_arm_and_reset_recovers(rig: Rig) -> None:
     assert svc.snapshot().fault == ""
 
 
+def _seen(svc: ControlProcess) -> str:
+    s = svc.snapshot()
+    return f"mode {s.mode}, fault {s.fault!r}, arm {s.arm_link}, cable {s.cable_link}, enabled {s.enabled}"
+
+
 def test_a_protective_stop_stops_motion_and_the_operator_resumes(rig: Rig) -> None:
     import socket
 
@@ -216,7 +221,9 @@ def test_a_protective_stop_stops_motion_and_the_operator_resumes(rig: Rig) -> No
         dash.recv(1024)  # welcome line
         dash.sendall(b"peer protective stop\n")
         dash.recv(1024)
-    stopped = wait_until(lambda: "protective" in (s := svc.snapshot()).fault and s, 5, "the protective stop")
+    stopped = wait_until(
+        lambda: "protective" in (s := svc.snapshot()).fault and s, 5, "the protective stop", lambda: _seen(svc)
+    )
     assert not stopped.enabled
     with pytest.raises(ServiceError, match="protective"):
         svc.enable(A)

@@ -109,6 +109,10 @@ def robot_mode_name(code: int) -> str:
     return ROBOT_MODES.get(int(code), f"unknown_{int(code)}")
 
 
+#: How a fault caused by a refused servoJ starts (its cause may be named later: ``state``).
+_REFUSED = "the robot refused servoJ"
+
+
 def safety_mode_name(code: int) -> str:
     """Name of an RTDE ``safety_mode`` code (``"unknown_N"`` if not listed)."""
     return SAFETY_MODES.get(int(code), f"unknown_{int(code)}")
@@ -458,6 +462,11 @@ class UrRtdeArm:
                 why = self._refresh_locked(now)
                 if why and self._link in (LinkState.READY, LinkState.MOVING):
                     self._set_fault(why, link_lost=why.startswith(("link", "no data", "reading")))
+                elif why.startswith("robot safety mode") and self._fault.startswith(_REFUSED):
+                    # A protective stop also stops the control script, and ur_rtde's control
+                    # connection may report that before the receive stream shows the safety
+                    # mode: name the cause once it is known.
+                    self._fault = f"{why} ({_REFUSED})"
             return ArmState(
                 q_rad=self._q,
                 stamp_s=self._stamp_s,
@@ -505,6 +514,16 @@ class UrRtdeArm:
         if self._runtime != "playing":
             return f"control script not running (runtime state {self._runtime}; robot watchdog or stop?)"
         return ""
+
+    def _refusal_locked(self) -> str:
+        """Why the robot refused servoJ, from its latest state (lock held)."""
+        try:
+            safety = safety_mode_name(self._rtde_r.getSafetyMode()) if self._rtde_r is not None else "normal"
+        except (RuntimeError, OSError):
+            safety = "normal"
+        if safety != "normal":
+            return f"robot safety mode: {safety.replace('_', ' ')} ({_REFUSED})"
+        return f"{_REFUSED} (control script not running)"
 
     def _set_fault(self, why: str, link_lost: bool = False) -> None:
         self._link_lost = self._link_lost or link_lost
@@ -564,7 +583,7 @@ class UrRtdeArm:
                 self._set_fault(f"link to the robot lost (servoJ failed: {exc})", link_lost=True)
                 return
             if not ok:
-                self._set_fault("the robot refused servoJ (control script not running)")
+                self._set_fault(self._refusal_locked())
                 return
             self.commands_sent += 1
             self._first_target = False
