@@ -76,7 +76,7 @@ def _links_ready(svc: ControlProcess) -> bool:
 
 
 def _start_moving(svc: ControlProcess, dx_m: float = 0.003) -> np.ndarray:
-    wait_until(lambda: _links_ready(svc), 15, "both links ready")
+    wait_until(lambda: _links_ready(svc), 15, "both links ready", lambda: _seen(svc))
     svc.take_control(A)
     svc.enable(A)
     snap = svc.snapshot()
@@ -127,7 +127,7 @@ def test_a_rest_path_is_followed_on_the_peers_like_in_simulation(rig: Rig) -> No
     from workstation.api.server import ApiServer
 
     svc = rig.svc
-    wait_until(lambda: _links_ready(svc), 15, "both links ready")
+    wait_until(lambda: _links_ready(svc), 15, "both links ready", lambda: _seen(svc))
     token = "t" * 32
     api = ApiServer(create_app(svc, token, lease_timeout_s=30.0, scene_port=0), "127.0.0.1", free_port())
     api.start()
@@ -146,6 +146,7 @@ def test_a_rest_path_is_followed_on_the_peers_like_in_simulation(rig: Rig) -> No
             lambda: (p := _call(f"{base}/paths/{posted['id']}", token))["state"] in ("done", "stopped") and p,
             30,
             "the path's end",
+            lambda: _seen(svc),
         )
         seen = svc.snapshots_since(start)
         faults = sorted({s.fault for s in seen if s.fault})
