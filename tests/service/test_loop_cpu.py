@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.service.pollers import pollers
 from workstation.scene.anatomy import DEFAULT_ANATOMY
 from workstation.service.control_service import docked_q
 from workstation.service.loop_cpu import (
@@ -39,24 +40,6 @@ def _gone(pid: int, timeout_s: float) -> bool:
             return True
         time.sleep(0.02)
     return False
-
-
-def _pollers_of(parent: int) -> list[int]:
-    """Pids of idle pollers whose parent is ``parent`` (scans /proc)."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/cmdline", "rb") as f:
-                argv = f.read().split(b"\0")
-            with open(f"/proc/{entry}/stat") as f:
-                ppid = int(f.read().split(") ")[-1].split()[1])
-        except (FileNotFoundError, ProcessLookupError, IndexError, ValueError):
-            continue
-        if ppid == parent and any(b"PR_SET_PDEATHSIG" in a for a in argv):
-            found.append(int(entry))
-    return found
 
 
 def test_check_cpu_names_the_allowed_cpus() -> None:
@@ -124,14 +107,14 @@ def test_control_process_pinned_with_a_poller() -> None:
         assert child is not None
         assert p.scheduling.endswith(f"CPU {cpu}, idle-poll"), p.scheduling
         assert os.sched_getaffinity(child) == {cpu}
-        pollers = _pollers_of(child)
-        assert len(pollers) == 1 and os.sched_getaffinity(pollers[0]) == {cpu}
+        found = pollers(child)
+        assert len(found) == 1 and os.sched_getaffinity(found[0]) == {cpu}
         seq = p.snapshot().seq
         time.sleep(0.2)
         assert p.snapshot().seq > seq  # the loop runs
     finally:
         p.stop()
-    assert _gone(pollers[0], 5.0), "the poller outlived the control process"
+    assert _gone(found[0], 5.0), "the poller outlived the control process"
 
 
 def test_control_process_refuses_a_cpu_it_may_not_use() -> None:

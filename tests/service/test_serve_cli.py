@@ -12,6 +12,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+from tests.service.pollers import pollers
 from workstation.cli import build_parser
 from workstation.service.loop_cpu import running_in_vm
 
@@ -41,19 +42,6 @@ def test_serve_refuses_a_cpu_it_cannot_use() -> None:
     )
     assert r.returncode == 2 and r.stderr.startswith("error: --loop-cpu: loop CPU 4096"), r.stderr
     assert "Traceback" not in r.stderr
-
-
-def _pollers() -> list[int]:
-    """Idle pollers running on this machine (``service.loop_cpu``)."""
-    found = []
-    for entry in os.listdir("/proc"):
-        try:
-            with open(f"/proc/{entry}/cmdline", "rb") as f:
-                if b"PR_SET_PDEATHSIG" in f.read():
-                    found.append(int(entry))
-        except (OSError, ValueError):
-            continue
-    return found
 
 
 def _free_port() -> int:
@@ -89,7 +77,7 @@ def test_serve_prints_the_url_and_exits_cleanly_on_sigint(tmp_path: Path) -> Non
         # inside a VM (this CI's machines) the loop's CPU is kept awake by default; said so
         assert ("idle-poll (a VM: --idle-poll off" in text) == running_in_vm(), text
         assert "scene and API SCHED_RR 1" in text or "SCHED_RR refused" in text, text
-        assert len(_pollers()) == (1 if running_in_vm() else 0)
+        assert len(pollers()) == (1 if running_in_vm() else 0)
         assert f"open http://127.0.0.1:{port}" in text and f"http://127.0.0.1:{api_port}/api/v1" in text
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5) as resp:
             assert resp.status == 200 and b"<html" in resp.read().lower()  # viser's page is served
@@ -111,6 +99,6 @@ def test_serve_prints_the_url_and_exits_cleanly_on_sigint(tmp_path: Path) -> Non
     assert proc.returncode == 0, out
     assert "stopped." in out and "Traceback" not in out
     deadline = time.monotonic() + 5
-    while _pollers() and time.monotonic() < deadline:
+    while pollers() and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert _pollers() == []  # the poller went with the control process
+    assert pollers() == []  # the poller went with the control process
