@@ -48,6 +48,7 @@ from workstation.scene.chromium import CHROMIUM, CHROMIUM_ARGS
 from workstation.service.loop_cpu import default_loop_cpu, resolve_idle_poll
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import host_steal  # noqa: E402  (benchmarks/host_steal.py)
 import stall_trace  # noqa: E402  (benchmarks/stall_trace.py)
 
 #: Scene-node messages (what a scene frame consists of); GUI messages are not counted as scene updates.
@@ -284,13 +285,19 @@ def _cpu_flags(args: argparse.Namespace, idle_poll: bool | None = None) -> list[
     return flags + ["--idle-poll", "on" if poll else "off"]
 
 
-def _machine_baseline(args: argparse.Namespace, idle_poll: bool) -> dict[str, float]:
+def _machine_baseline(args: argparse.Namespace, idle_poll: bool, spin_others: bool = False) -> dict[str, Any]:
+    """The trivial loop's period figures and the host's steal; ``spin_others``: every CPU but the
+    loop's kept busy meanwhile (``host_steal.spinners``), as the browsers keep it in the drag window."""
+    loop_cpu = args.loop_cpu if args.loop_cpu is not None else default_loop_cpu()
+    others = sorted(set(os.sched_getaffinity(0)) - {loop_cpu}) if spin_others else []
     with tempfile.TemporaryDirectory(prefix="sdm-floor-") as tmp:
         out = Path(tmp) / "floor.json"
         cmd = [sys.executable, __file__, "--trivial", "--rate", str(args.rate)]
         cmd += ["--seconds", str(args.machine_baseline), "--out", str(out)] + _cpu_flags(args, idle_poll)
-        subprocess.run(cmd, check=True)
-        return _period_stats(np.asarray(json.loads(out.read_text())), 1.0 / args.rate)
+        with host_steal.spinners(others), host_steal.StealMeter() as steal:
+            subprocess.run(cmd, check=True)
+        stats = _period_stats(np.asarray(json.loads(out.read_text())), 1.0 / args.rate)
+        return stats | {"steal": steal.summary()}
 
 
 # ------------------------------------------------------------------ the browsers (parent) --------
@@ -407,8 +414,9 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
                         _START_DRAG, [tip.tolist(), u.tolist(), v.tolist(), args.radius_m, args.circle_s, args.drag_hz]
                     )
                 t_end = time.monotonic() + args.seconds
-                while time.monotonic() < t_end:
-                    (pages[0].wait_for_timeout if pages else time.sleep)(min(1.0, t_end - time.monotonic()) * 1e3)
+                with host_steal.StealMeter() as steal:
+                    while time.monotonic() < t_end:
+                        (pages[0].wait_for_timeout if pages else time.sleep)(min(1.0, t_end - time.monotonic()) * 1e3)
                 child.mark("measure_end")
                 wall["measure_end"] = time.time() * 1e3
                 sends = dragger.evaluate(_STOP_DRAG) if dragger is not None else []
@@ -419,7 +427,7 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
         finally:
             child.finish()
         data = json.loads(out.read_text())
-    data.update(sends=sends, batches=batches, types=types, wall=wall)
+    data.update(sends=sends, batches=batches, types=types, wall=wall, steal=steal.summary())
     return data
 
 
@@ -565,6 +573,10 @@ def report(r: dict[str, Any], args: argparse.Namespace) -> None:
             f"{name:<38} {s['seconds']:>5.1f} {s['n']:>8} {s['median']:>12.3f} {s['p99']:>8.3f} {s['max']:>8.2f} "
             f"{s['max_period']:>9.2f} {s['missed']:>9.3f} {s['n_missed']:>6}"
         )
+    print("host steal (the vCPU runnable on the host but not run; /proc/stat):")
+    for name, s in r["loop"].items():
+        if "steal" in s:
+            print(f"  {name:<38} {s['steal']}")
     print(
         "worst periods in the drag window (t into window s, period ms): "
         + ", ".join(f"{t:.1f}: {p:.1f}" for t, p in r["stalls"])
@@ -663,8 +675,13 @@ def main() -> None:
     floors: dict[str, dict[str, float]] = {}
     if args.machine_baseline > 0:  # the machine's floor as configured, and (idle-poll on) without the poller
         for poll in [False, True] if args.idle_poll else [False]:
-            name = f"machine floor: trivial loop{', idle-poll' if poll else ' alone'}"
+            name = f"floor: trivial loop{', idle-poll' if poll else ' alone'}"
             floors[name] = _machine_baseline(args, poll) | {"seconds": args.machine_baseline}
+        if len(os.sched_getaffinity(0)) > 1:  # what the host takes once every vCPU is busy, as with browsers
+            name = f"floor:{' idle-poll,' if args.idle_poll else ''} other CPUs spinning"
+            floors[name] = _machine_baseline(args, args.idle_poll, spin_others=True) | {
+                "seconds": args.machine_baseline
+            }
     if args.trace:
         why = stall_trace.available()
         if why is not None:
@@ -678,6 +695,7 @@ def main() -> None:
     if args.json:
         Path(args.json).write_text(json.dumps(data))
     r = analyse(data, args.rate)
+    r["loop"]["drag window (all clients connected)"]["steal"] = data["steal"]
     r["loop"] = floors | r["loop"]
     report(r, args)
     if args.trace:

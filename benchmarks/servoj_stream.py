@@ -41,6 +41,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import host_steal  # noqa: E402  (benchmarks/host_steal.py)
+
 from workstation.hardware.base import LinkState  # noqa: E402
 from workstation.hardware.ur_arm import UrArmConfig, UrRtdeArm  # noqa: E402
 from workstation.service.loop_cpu import IdlePoller, default_loop_cpu, pin_to_cpu, resolve_idle_poll  # noqa: E402
@@ -110,6 +113,13 @@ def main() -> int:
         help="pin the streaming loop to the last CPU and the peer to the first, each kept awake by a SCHED_IDLE "
         "poller (default auto: on inside a VM, as serve does)",
     )
+    ap.add_argument(
+        "--peer-cpu",
+        choices=["other", "same"],
+        default="other",
+        help="with idle-poll: the peer on the first CPU with a poller of its own (other, default), or on the "
+        "streaming loop's CPU beside it, one poller for both, the other CPU left free (same)",
+    )
     ap.add_argument("--save", default="", help="also write the peer's dump and the client's send times here (JSON)")
     args = ap.parse_args()
     args.idle_poll = resolve_idle_poll(args.idle_poll)
@@ -117,6 +127,13 @@ def main() -> int:
     n = int(round(args.seconds * args.rate))
     host = free_loopback()
     controller = "e-series" if args.rate == 500 else "cb3"
+    loop_cpu = default_loop_cpu()
+    if not args.idle_poll:
+        peer_flags: list[str] = []
+    elif args.peer_cpu == "same":
+        peer_flags = ["--cpu", str(loop_cpu)]  # the loop's poller keeps this CPU awake for both
+    else:
+        peer_flags = ["--idle-poll"]  # the first CPU, a poller of its own
     peer = subprocess.Popen(
         [
             sys.executable,
@@ -133,7 +150,7 @@ def main() -> int:
             "--max-trajectory",
             str(2 * n + 10_000),
         ]
-        + (["--idle-poll"] if args.idle_poll else []),
+        + peer_flags,
         cwd=ROOT,
         stdout=subprocess.PIPE,
     )
@@ -147,9 +164,8 @@ def main() -> int:
             print(f"peer did not start: {line!r}", file=sys.stderr)
             return 1
         if args.idle_poll:
-            cpu = default_loop_cpu()
-            pin_to_cpu(cpu)  # before ur_rtde starts its threads: they inherit it
-            poller = IdlePoller(cpu)
+            pin_to_cpu(loop_cpu)  # before ur_rtde starts its threads: they inherit it
+            poller = IdlePoller(loop_cpu)
             poller.start()
         rt = 0 if args.no_fifo else 10
         # staleness is counted here, not acted on: a 2-period fault would end the run on a busy machine
@@ -165,6 +181,7 @@ def main() -> int:
         cost = np.empty(n)
         age = np.empty(n)
         faults = 0
+        steal = host_steal.StealMeter().start()
         t0 = time.monotonic()
         deadline = t0
         for k in range(n):
@@ -185,6 +202,7 @@ def main() -> int:
             cost[k] = time.perf_counter() - a
             sent[k] = t
             deadline = t0 + (k + 1) * period
+        steal.stop()
         if prev is not None:
             os.sched_setscheduler(0, prev[0], prev[1])
         arm.hold()
@@ -220,9 +238,10 @@ def main() -> int:
     missed = int(np.sum(iv > 1.5 * period))
     print(
         f"servoJ streaming against the UR peer ({controller}, {args.rate} Hz, {n} commands, {n * period:.1f} s"
-        f"{', idle-poll' if args.idle_poll else ''})"
+        f"{f', idle-poll, peer on the {args.peer_cpu} CPU' if args.idle_poll else ''})"
     )
     print(f"  machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at the end (shared, noisy)")
+    print(f"  host steal while streaming (/proc/stat): {steal.summary()}")
     print(
         f"  SCHED_FIFO: loop {'yes' if prev is not None else 'no'}"
         f" (priority {args.priority}), ur_rtde receive threads {'yes' if arm and arm.rt_active else 'no'},"
