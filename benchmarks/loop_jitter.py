@@ -24,6 +24,11 @@ Measured:
 
 The workstation runs in its own process so that Playwright's driver traffic does not share its
 GIL; its control loop runs in a process of its own (``ControlProcess``, SCHED_FIFO if allowed).
+The browsers run on every CPU but the loop's, as the README asks of a browser on the
+workstation's machine (``--browsers-anywhere`` lets them onto it: on a VM's host that costs the
+loop several times the missed periods). The floors: a trivial loop alone, with the idle poller,
+and with the poller while every other CPU spins; and the host's steal time for each
+(``host_steal``).
 Run: ``python benchmarks/loop_jitter.py [--seconds 60] [--rate 500] [--clients 2]``.
 """
 
@@ -377,6 +382,9 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
         pages: list[Any] = []
         ctxs: list[Any] = []
         wall: dict[str, float] = {}
+        if not args.browsers_anywhere:  # Playwright's driver and the browsers inherit this affinity
+            loop_cpu = args.loop_cpu if args.loop_cpu is not None else default_loop_cpu()
+            os.sched_setaffinity(0, set(os.sched_getaffinity(0)) - {loop_cpu} or {loop_cpu})
         try:
             with sync_playwright() as pw:
                 time.sleep(args.baseline)
@@ -557,7 +565,8 @@ def report(r: dict[str, Any], args: argparse.Namespace) -> None:
     print(
         f"\nloop jitter: {args.rate:g} Hz loop (T = {1e3 / args.rate:.3f} ms) in its own process "
         f"({r['scheduling']}), scene {args.scene_hz:g} Hz (workstation {r['priority']}), "
-        f"{args.clients} Chromium client(s), drag {args.drag_hz:g} Hz for {args.seconds:g} s "
+        f"{args.clients} Chromium client(s) {'on any CPU' if args.browsers_anywhere else 'off the loop CPU'}, "
+        f"drag {args.drag_hz:g} Hz for {args.seconds:g} s "
         f"(Python {platform.python_version()}, {os.cpu_count()} CPUs{extra}); "
         f"periods not drained from the ring: {r['lost_records']}"
     )
@@ -660,6 +669,12 @@ def main() -> None:
         metavar="FILE",
         help="record the kernel's scheduler trace on the loop's CPU into FILE (root) and say why each missed "
         "period of the drag window was missed",
+    )
+    ap.add_argument(
+        "--browsers-anywhere",
+        action="store_true",
+        help="experiment: let the browsers run on the loop's CPU too (default: every CPU but the loop's, as "
+        "the README asks of a browser on the workstation's machine)",
     )
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--trivial", action="store_true", help=argparse.SUPPRESS)

@@ -113,13 +113,6 @@ def main() -> int:
         help="pin the streaming loop to the last CPU and the peer to the first, each kept awake by a SCHED_IDLE "
         "poller (default auto: on inside a VM, as serve does)",
     )
-    ap.add_argument(
-        "--peer-cpu",
-        choices=["other", "same"],
-        default="other",
-        help="with idle-poll: the peer on the first CPU with a poller of its own (other, default), or on the "
-        "streaming loop's CPU beside it, one poller for both, the other CPU left free (same)",
-    )
     ap.add_argument("--save", default="", help="also write the peer's dump and the client's send times here (JSON)")
     args = ap.parse_args()
     args.idle_poll = resolve_idle_poll(args.idle_poll)
@@ -128,12 +121,6 @@ def main() -> int:
     host = free_loopback()
     controller = "e-series" if args.rate == 500 else "cb3"
     loop_cpu = default_loop_cpu()
-    if not args.idle_poll:
-        peer_flags: list[str] = []
-    elif args.peer_cpu == "same":
-        peer_flags = ["--cpu", str(loop_cpu)]  # the loop's poller keeps this CPU awake for both
-    else:
-        peer_flags = ["--idle-poll"]  # the first CPU, a poller of its own
     peer = subprocess.Popen(
         [
             sys.executable,
@@ -150,7 +137,7 @@ def main() -> int:
             "--max-trajectory",
             str(2 * n + 10_000),
         ]
-        + peer_flags,
+        + (["--idle-poll"] if args.idle_poll else []),
         cwd=ROOT,
         stdout=subprocess.PIPE,
     )
@@ -231,6 +218,10 @@ def main() -> int:
             peer.kill()
             peer.wait()
 
+    if n < 2:
+        stops = {k: d.get(k) for k in ("watchdog_stops", "protective_stops", "watchdog_hz")}
+        print(f"the stream ended after {n} command(s); the peer's stops: {stops}", file=sys.stderr)
+        return 1
     sent, cost, age = sent[:n], cost[:n], age[:n]
     iv = np.diff(sent)
     err_ms = np.abs(iv - period) * 1e3
@@ -238,7 +229,7 @@ def main() -> int:
     missed = int(np.sum(iv > 1.5 * period))
     print(
         f"servoJ streaming against the UR peer ({controller}, {args.rate} Hz, {n} commands, {n * period:.1f} s"
-        f"{f', idle-poll, peer on the {args.peer_cpu} CPU' if args.idle_poll else ''})"
+        f"{', idle-poll' if args.idle_poll else ''})"
     )
     print(f"  machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at the end (shared, noisy)")
     print(f"  host steal while streaming (/proc/stat): {steal.summary()}")

@@ -23,6 +23,7 @@ from workstation.service.loop_cpu import (
     default_loop_cpu,
     resolve_idle_poll,
     running_in_vm,
+    threads_off_cpu,
 )
 from workstation.service.loop_process import ControlProcess
 
@@ -139,3 +140,53 @@ def test_resolve_idle_poll() -> None:
     assert resolve_idle_poll("auto") is running_in_vm()
     with pytest.raises(ValueError, match="auto, on or off"):
         resolve_idle_poll("yes")
+
+
+def _affinity_of_a_new_thread() -> set[int]:
+    import threading
+
+    seen: list[set[int]] = []
+    t = threading.Thread(target=lambda: seen.append(os.sched_getaffinity(0)))
+    t.start()
+    t.join()
+    return seen[0]
+
+
+@pytest.mark.skipif(len(available_cpus()) < 2, reason="needs two CPUs")
+def test_threads_started_off_the_loop_cpu_avoid_it_and_the_caller_gets_its_cpus_back() -> None:
+    before = os.sched_getaffinity(0)
+    cpu = default_loop_cpu()
+    with threads_off_cpu(cpu):
+        inside = _affinity_of_a_new_thread()
+    assert inside == before - {cpu}
+    assert os.sched_getaffinity(0) == before
+    with threads_off_cpu(None):
+        assert _affinity_of_a_new_thread() == before
+
+
+def test_threads_off_the_only_cpu_stay_where_they_are() -> None:
+    before = os.sched_getaffinity(0)
+    only = min(before)
+    os.sched_setaffinity(0, {only})
+    try:
+        with threads_off_cpu(only):  # no other CPU: nowhere else to go
+            assert _affinity_of_a_new_thread() == {only}
+    finally:
+        os.sched_setaffinity(0, before)
+
+
+@pytest.mark.skipif(len(available_cpus()) < 2, reason="needs two CPUs")
+def test_the_workstation_threads_keep_off_a_pinned_loop_cpu(tmp_path: Path) -> None:
+    from workstation.service.serve import start_workstation
+
+    cpu = default_loop_cpu()
+    ws = start_workstation(port=0, rate_hz=125.0, loop_cpu=cpu, recordings_dir=str(tmp_path))
+    try:
+        scene_tid = ws.viewer._thread.native_id  # type: ignore[attr-defined]
+        assert cpu not in os.sched_getaffinity(scene_tid)
+        child = ws.service.pid
+        assert child is not None
+        assert all(os.sched_getaffinity(int(t)) == {cpu} for t in os.listdir(f"/proc/{child}/task"))
+        assert cpu in os.sched_getaffinity(0)  # the caller keeps its CPUs
+    finally:
+        ws.close()

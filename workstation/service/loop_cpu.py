@@ -18,6 +18,12 @@ CPU wakes from idle in microseconds). So ``ControlProcess`` leaves it off unless
 
 The poller dies with the process that started it (``PR_SET_PDEATHSIG``), so a killed control
 process never leaves a spinning process behind.
+
+Keep everything else off the loop's CPU (``threads_off_cpu`` for the workstation's own threads;
+``taskset`` or a cpuset for other programs, a browser on the same machine above all). With two
+software-rendered browsers free to run on it, the VM's host withheld that vCPU often enough for
+0.09–0.17 % of the periods to be missed; with the browsers on the other CPU, 0.03 %
+(``benchmarks/loop_jitter.py``, with and without ``--browsers-anywhere``).
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import contextlib
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 
 #: The poller: pin, drop to SCHED_IDLE, die with the parent, spin. ``argv``: cpu, parent pid.
 _POLLER = r"""
@@ -44,6 +51,23 @@ while True:
     if os.getppid() != parent:
         break
 """
+
+
+@contextlib.contextmanager
+def threads_off_cpu(cpu: int | None) -> Iterator[None]:
+    """Threads started in the block run on every allowed CPU but ``cpu`` (None, or no other CPU:
+    no change). Linux affinity is per thread and inherited at creation: this sets the calling
+    thread's and gives it its own back afterwards."""
+    before = os.sched_getaffinity(0)
+    others = before - {cpu}
+    if cpu is None or not others or others == before:
+        yield
+        return
+    os.sched_setaffinity(0, others)
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, before)
 
 
 def running_in_vm(cpuinfo: str = "/proc/cpuinfo", hypervisor: str = "/sys/hypervisor/type") -> bool:
@@ -88,9 +112,16 @@ def check_cpu(cpu: int) -> int:
     return cpu
 
 
-def pin_to_cpu(cpu: int) -> None:
-    """Pin the calling thread (and the threads it starts from now on) to ``cpu``."""
-    os.sched_setaffinity(0, {check_cpu(cpu)})
+def pin_to_cpu(cpu: int, whole_process: bool = False) -> None:
+    """Pin the calling thread (and the threads it starts from now on) to ``cpu``; with
+    ``whole_process`` every thread the process already has as well (e.g. the BLAS pool that
+    importing numpy starts)."""
+    cpu = check_cpu(cpu)
+    tids = [int(t) for t in os.listdir("/proc/self/task")] if whole_process else []
+    for tid in tids:
+        with contextlib.suppress(ProcessLookupError):  # a thread that has just ended
+            os.sched_setaffinity(tid, {cpu})
+    os.sched_setaffinity(0, {cpu})
 
 
 class IdlePoller:

@@ -366,7 +366,7 @@ def _child_main(
     poller: IdlePoller | None = None
     try:
         if loop_cpu is not None:
-            pin_to_cpu(loop_cpu)  # before any thread starts: they all inherit it
+            pin_to_cpu(loop_cpu, whole_process=True)  # the threads imports started, and all later ones
         if hardware is not None:
             params = {**params, "q0": None, "driver": _hardware_robot(hardware)}
         svc = ControlService(**params)

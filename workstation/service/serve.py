@@ -25,6 +25,7 @@ from workstation.hardware.config import ConfigError, HardwareConfig, load_hardwa
 from workstation.recording.manager import RecordingManager, default_recordings_dir
 from workstation.scene.viewer import SCENE_HZ
 from workstation.service.control_service import ServiceError
+from workstation.service.loop_cpu import threads_off_cpu
 from workstation.service.loop_process import ControlProcess
 
 
@@ -126,6 +127,7 @@ def start_workstation(
     (or the peers) with these settings instead of the simulation. Recordings (GUI and API) go to
     ``recordings_dir`` (default ``recording.manager.default_recordings_dir()``). ``loop_cpu``,
     ``idle_poll``: pin the control process to a CPU and keep it from idling (``ControlProcess``).
+    The scene, API and recording threads keep off the loop's CPU when it is pinned (``threads_off_cpu``).
     ``server_rt_priority``: run the scene, API and recording threads at this SCHED_RR priority
     (``realtime_threads``; the control process is launched first, so it does not inherit it);
     ``Workstation.server_scheduling`` says what the OS allowed."""
@@ -140,7 +142,7 @@ def start_workstation(
         raise ValueError("the API needs a token")
     service.launch()  # the child docks while this process opens the scene server
     sched: list[str] = []
-    with realtime_threads(server_rt_priority, sched):
+    with realtime_threads(server_rt_priority, sched), threads_off_cpu(service.loop_cpu):
         try:
             server = viser.ViserServer(host=host, port=port, label="SDM workstation", verbose=False)
             service.wait_ready()
