@@ -77,6 +77,9 @@ def test_serve_prints_the_url_and_exits_cleanly_on_sigint(tmp_path: Path) -> Non
         # inside a VM (this CI's machines) the loop's CPU is kept awake by default; said so
         assert ("idle-poll (a VM: --idle-poll off" in text) == running_in_vm(), text
         assert "scene and API SCHED_RR 1" in text or "SCHED_RR refused" in text, text
+        cpus = sorted(os.sched_getaffinity(0))
+        if running_in_vm() and len(cpus) > 1:  # the loop took the last CPU: a local browser is told the others
+            assert f"a browser on this machine: taskset -c {','.join(map(str, cpus[:-1]))} chromium" in text, text
         assert len(pollers()) == (1 if running_in_vm() else 0)
         assert f"open http://127.0.0.1:{port}" in text and f"http://127.0.0.1:{api_port}/api/v1" in text
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5) as resp:

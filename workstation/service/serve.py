@@ -171,6 +171,14 @@ def start_workstation(
     return ws
 
 
+def _keep_off_hint(loop_cpu: int | None) -> str:
+    """The ready line's advice for a browser on this machine: the CPUs other than the loop's."""
+    others = sorted(set(os.sched_getaffinity(0)) - {loop_cpu}) if loop_cpu is not None else []
+    if not others:
+        return ""
+    return f" (a browser on this machine: taskset -c {','.join(map(str, others))} chromium …)"
+
+
 def main_serve(
     host: str,
     port: int,
@@ -243,7 +251,8 @@ def main_serve(
         f"SDM workstation ready in {time.perf_counter() - t0:.1f} s: open http://{host}:{ws.port} "
         f"({'HARDWARE: ' + hardware.arm.host if hardware else 'simulated robot'}; "
         f"control loop {rate_hz:g} Hz in its own process, {ws.service.scheduling}"
-        f"{' (a VM: --idle-poll off to let that CPU idle)' if poll and idle_poll == 'auto' else ''}; "
+        f"{' (a VM: --idle-poll off to let that CPU idle)' if poll and idle_poll == 'auto' else ''}"
+        f"{_keep_off_hint(ws.service.loop_cpu)}; "
         f"scene and API {ws.server_scheduling}, {priority}; "
         "Ctrl-C to quit)",
         flush=True,
