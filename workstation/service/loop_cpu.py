@@ -22,8 +22,8 @@ process never leaves a spinning process behind.
 Keep everything else off the loop's CPU (``threads_off_cpu`` for the workstation's own threads;
 ``taskset`` or a cpuset for other programs, a browser on the same machine above all). With two
 software-rendered browsers free to run on it, the VM's host withheld that vCPU often enough for
-0.09–0.17 % of the periods to be missed; with the browsers on the other CPU, 0.03 %
-(``benchmarks/loop_jitter.py``, with and without ``--browsers-anywhere``).
+0.08–0.14 % of the periods to be missed; with the browsers on the other CPU, 0.01–0.14 %,
+median 0.03 % (``benchmarks/loop_jitter.py``, with and without ``--browsers-anywhere``).
 """
 
 from __future__ import annotations
