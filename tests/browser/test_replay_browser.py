@@ -70,7 +70,16 @@ def recorded(tmp_path_factory: pytest.TempPathFactory, browser_context: Any) -> 
         status.wait_for(timeout=20_000)
         assert rec["id"] in status.inner_text() and "MB telemetry" in status.inner_text()
         gui.get_by_role("button", name="Stop recording", exact=True).click(timeout=30_000)
-        _wait_page(gui, lambda: ws.recordings.active is None, 30, "the GUI's Stop recording to finish it")
+        _wait_page(gui, lambda: ws.recordings.active is None, 30, "the GUI's Stop recording to stop it")
+        # its files are written after that: until then the API says "recording", never "failed"
+        states: list[str] = []
+
+        def finished() -> bool:
+            states.append(_api(ws, "GET", f"/recordings/{rec['id']}")["state"])
+            return states[-1] != "recording"
+
+        _wait_page(gui, finished, 60, "the recording's files to be written")
+        assert set(states) <= {"recording", "done"}, states
         done = _api(ws, "GET", f"/recordings/{rec['id']}")
         svc.disable("test")
         assert done["state"] == "done" and "scene.viser" in done["files"], done

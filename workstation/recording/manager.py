@@ -19,7 +19,7 @@ import os
 import re
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -122,6 +122,9 @@ class RecordingManager:
         self.metadata = dict(metadata or {})
         self._lock = threading.Lock()
         self._active: _Session | None = None
+        #: Recordings being finished by ``stop()`` (files still being written), by id: still
+        #: "recording" to every reader until ``recording.json`` is on disk.
+        self._stopping: dict[str, RecordingInfo] = {}
         self._derive_lock = threading.Lock()
 
     # ---------------------------------------------------------------- sessions ----------------
@@ -155,17 +158,33 @@ class RecordingManager:
             return self._refresh(self._active)
 
     def stop(self, rid: str) -> RecordingInfo:
-        """Stop the running recording ``rid`` (a finished one is returned as it is).
+        """Stop the running recording ``rid`` (a finished one is returned as it is). Returns once
+        its files and ``recording.json`` are written; meanwhile readers see it as ``recording``.
 
         ``KeyError`` for an unknown id."""
         with self._lock:
             sess = self._active
-            if sess is None or sess.info.id != rid:
-                info = self.get(rid)
-                if info is None:
-                    raise KeyError(rid)
-                return info
-            self._active = None
+            if sess is not None and sess.info.id == rid:
+                self._stopping[rid] = replace(sess.info, files=[])  # first: get() always sees one of the two
+                self._active = None
+            else:
+                sess = None
+        if sess is None:
+            while rid in self._stopping:  # another caller is finishing it: its result, once written
+                time.sleep(0.02)
+            info = self.get(rid)
+            if info is None:
+                raise KeyError(rid)
+            return info
+        try:
+            return self._finish(sess)
+        finally:
+            with self._lock:
+                self._stopping.pop(rid, None)
+
+    def _finish(self, sess: _Session) -> RecordingInfo:
+        """Stop the recorders, write ``recording.json``; the info as written."""
+        rid = sess.info.id
         info = sess.info
         info.duration_s = time.monotonic() - sess.t0
         stats = sess.telemetry.stop()
@@ -231,6 +250,9 @@ class RecordingManager:
         sess = self._active
         if sess is not None and sess.info.id == rid:
             return self._refresh(sess)
+        stopping = self._stopping.get(rid)
+        if stopping is not None:  # its files are being finished: not yet done, and not a dead run
+            return replace(stopping, files=[])
         folder = self.root / rid
         path = folder / INFO
         if path.is_file():
