@@ -127,16 +127,22 @@ def _playback_time_s(frame: Any) -> float:
 
 
 def _check_animates(page: Any, frame: Any, box: dict[str, float], name: str) -> None:
-    """Playing: two screenshots a second apart differ. Paused (the playback bar's button): they
-    do not — so the difference is the recording playing, not the lights fading in."""
+    """Playing: two screenshots 1–5 s apart differ. Paused (the playback bar's button): two a
+    second apart do not — so the difference is the recording playing, not the lights fading in."""
     clip = _clip(box)
     # viser fades its lights in over the first second or so: start once 1.5 s have played.
     _wait_page(page, lambda: _playback_time_s(frame) >= 1.5, 60, "1.5 s of playback")
     a = page.screenshot(clip=clip)
     page.wait_for_timeout(1000)
     b = page.screenshot(clip=clip)
+    for _ in range(8):  # a starved software renderer can skip a second: give it up to 5 s in all
+        if _changed(a, b) > 0.0005:
+            break
+        page.wait_for_timeout(500)
+        b = page.screenshot(clip=clip)
     frame.locator("button:has(svg.tabler-icon-player-pause-filled)").click()
     frame.locator("svg.tabler-icon-player-play-filled").wait_for(timeout=10_000)
+    page.wait_for_timeout(500)  # a frame rendered before the pause may still be on its way
     c = page.screenshot(clip=clip)
     page.wait_for_timeout(1000)
     d = page.screenshot(clip=clip)
@@ -146,9 +152,9 @@ def _check_animates(page: Any, frame: Any, box: dict[str, float], name: str) -> 
     drawn = float(np.mean(_gray(a) < 245))  # the white background vs the robot and the tool
     assert drawn > 0.01, f"the 3D view looks blank ({drawn:.2%} drawn pixels)"
     playing, paused = _changed(a, b), _changed(c, d)
-    assert playing > 0.0005, f"the replay does not animate ({playing:.4%} of the pixels changed in 1 s)"
+    assert playing > 0.0005, f"the replay does not animate ({playing:.4%} of the pixels changed in 5 s)"
     assert paused < playing / 10, f"paused, the view still changes ({paused:.4%} vs {playing:.4%} playing)"
-    print(f"\n{name}: {playing:.3%} of the pixels changed in 1 s playing, {paused:.3%} paused")
+    print(f"\n{name}: {playing:.3%} of the pixels changed playing, {paused:.3%} in 1 s paused")
 
 
 def test_replay_page_animates(browser_context: Any, recorded: tuple[Any, dict[str, Any]]) -> None:
