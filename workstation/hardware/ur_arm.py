@@ -38,9 +38,11 @@ to the local peer inside ``send``; ~35 µs without). After the peer dies, ``isCo
 False within about a period, while ur_rtde's ``servoJ`` would try to reconnect inside the call
 (blocking, holding the GIL) and afterwards returns True on a dead link — so ``command()`` checks
 ``isConnected()`` first and never trusts ``servoJ``'s return value alone. The window between the
-peer's death and ur_rtde noticing remains: a servoJ sent in it tries that reconnect (on loopback
-it fails at once with "Timeout connecting to UR dashboard server"; across a network it can block
-for the connect timeout).
+peer's death and ur_rtde noticing is closed from the socket side: ``command()`` and ``state()``
+first poll ur_rtde's two RTDE sockets for a hang-up (``_HangupWatch``, ~1 µs). Without that, a
+servoJ sent in the window reconnected inside the call; once (a loaded CI machine) that blocked the
+control loop for more than 5 s. What is left is a death between the poll and the send
+(microseconds).
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import select
 import socket
 import threading
 import time
@@ -219,14 +222,14 @@ def _probe(host: str, port: int, timeout_s: float) -> str | None:
         return f"cannot reach {host}:{port} ({exc})"
 
 
-def _set_tcp_nodelay(host: str, port: int) -> int:
-    """Set TCP_NODELAY on this process's TCP sockets connected to host:port; how many (Linux)."""
+def _set_tcp_nodelay(host: str, port: int) -> list[int]:
+    """Set TCP_NODELAY on this process's TCP sockets connected to host:port; their fds (Linux)."""
     try:
         addrs = {ai[4][0] for ai in socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_STREAM)}
         fds = [int(f) for f in os.listdir("/proc/self/fd")]
     except OSError:
-        return 0
-    n = 0
+        return []
+    found = []
     for fd in fds:
         try:
             dup = os.dup(fd)
@@ -242,8 +245,31 @@ def _set_tcp_nodelay(host: str, port: int) -> int:
                 peer = s.getpeername()
                 if peer[1] == port and peer[0] in addrs:
                     s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                    n += 1
-    return n
+                    found.append(fd)
+    return found
+
+
+class _HangupWatch:
+    """Whether the robot has closed either RTDE connection, from the sockets themselves: one
+    ``poll`` with zero timeout (~1 µs) for ``POLLRDHUP``/``POLLHUP``/``POLLERR`` on ur_rtde's fds.
+
+    ur_rtde's own ``isConnected()`` turns False only once its receive thread has handled the
+    error; a ``servoJ`` sent before that reconnects inside the call, holding the GIL, and once
+    blocked the control loop for over 5 s. The fds are ur_rtde's, not owned here: should one be
+    closed and its number reused, a file or a live socket reads as not hung up (no false fault)."""
+
+    _HUNG = select.POLLRDHUP | select.POLLHUP | select.POLLERR
+
+    def __init__(self, fds: list[int]) -> None:
+        self._poll = select.poll()
+        for fd in fds:
+            self._poll.register(fd, select.POLLRDHUP)
+
+    def hung_up(self) -> bool:
+        try:
+            return any(ev & self._HUNG for _, ev in self._poll.poll(0))
+        except OSError:
+            return False
 
 
 def _major_version(polyscope: str) -> int | None:
@@ -299,6 +325,7 @@ class UrRtdeArm:
         self.rt_active = False
         """Whether ur_rtde's receive threads got SCHED_FIFO at the last connect."""
         self.nodelay_sockets = 0
+        self._hangup = _HangupWatch([])
         """How many of ur_rtde's RTDE sockets got TCP_NODELAY at the last connect (2 expected)."""
         self.controller_version = ""
         """The PolyScope version the dashboard reports (e.g. "5.11.0.108249"), once connected."""
@@ -392,8 +419,10 @@ class UrRtdeArm:
         except (RuntimeError, OSError, ValueError) as exc:
             self._teardown()
             return f"connect failed: {exc}"
-        self.nodelay_sockets = _set_tcp_nodelay(cfg.host, RTDE_PORT)
+        fds = _set_tcp_nodelay(cfg.host, RTDE_PORT)
+        self.nodelay_sockets = len(fds)
         with self._lock:
+            self._hangup = _HangupWatch(fds)
             self._last_ts = None
             self._offset_s = None
         return ""
@@ -448,6 +477,7 @@ class UrRtdeArm:
         with self._lock:
             rtde_c, rtde_r, dash = self._rtde_c, self._rtde_r, self._dash
             self._rtde_c = self._rtde_r = self._dash = None
+            self._hangup = _HangupWatch([])
         if dash is not None:
             with contextlib.suppress(RuntimeError, OSError):
                 dash.disconnect()
@@ -482,7 +512,7 @@ class UrRtdeArm:
         if r is None or c is None:
             return "not connected"
         try:
-            if not r.isConnected() or not c.isConnected():
+            if not r.isConnected() or not c.isConnected() or self._hangup.hung_up():
                 return "link to the robot lost (connection closed)"
             ts = float(r.getTimestamp())
             if ts != self._last_ts:
@@ -564,7 +594,12 @@ class UrRtdeArm:
             if self._link not in (LinkState.READY, LinkState.MOVING):
                 return
             try:  # no local reference to the interfaces: see _teardown
-                if self._rtde_c is None or not self._rtde_c.isConnected() or not self._rtde_r.isConnected():
+                if (
+                    self._rtde_c is None
+                    or not self._rtde_c.isConnected()
+                    or not self._rtde_r.isConnected()
+                    or self._hangup.hung_up()  # before ur_rtde notices: its servoJ would reconnect, blocking
+                ):
                     self._set_fault("link to the robot lost (connection closed)", link_lost=True)
                     return
                 if self._first_target:
