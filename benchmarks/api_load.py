@@ -32,6 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from workstation.api.auth import load_or_create_token  # noqa: E402
+from workstation.service.loop_cpu import IDLE_POLL_CHOICES  # noqa: E402
 
 
 class Conn:
@@ -71,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--idle-poll",
-        choices=["auto", "on", "off"],
+        choices=IDLE_POLL_CHOICES,
         default="auto",
         help="with --host-workstation: keep the loop's CPU from idling, as serve does (default auto: on in a VM)",
     )

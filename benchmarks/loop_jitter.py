@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from workstation.scene.chromium import CHROMIUM, CHROMIUM_ARGS
-from workstation.service.loop_cpu import default_loop_cpu, resolve_idle_poll
+from workstation.service.loop_cpu import IDLE_POLL_CHOICES, default_loop_cpu, other_cpus, resolve_idle_poll
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import host_steal  # noqa: E402  (benchmarks/host_steal.py)
@@ -294,7 +294,7 @@ def _machine_baseline(args: argparse.Namespace, idle_poll: bool, spin_others: bo
     """The trivial loop's period figures and the host's steal; ``spin_others``: every CPU but the
     loop's kept busy meanwhile (``host_steal.spinners``), as the browsers keep it in the drag window."""
     loop_cpu = args.loop_cpu if args.loop_cpu is not None else default_loop_cpu()
-    others = sorted(set(os.sched_getaffinity(0)) - {loop_cpu}) if spin_others else []
+    others = other_cpus(loop_cpu) if spin_others else []
     with tempfile.TemporaryDirectory(prefix="sdm-floor-") as tmp:
         out = Path(tmp) / "floor.json"
         cmd = [sys.executable, __file__, "--trivial", "--rate", str(args.rate)]
@@ -384,7 +384,7 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
         wall: dict[str, float] = {}
         if not args.browsers_anywhere:  # Playwright's driver and the browsers inherit this affinity
             loop_cpu = args.loop_cpu if args.loop_cpu is not None else default_loop_cpu()
-            os.sched_setaffinity(0, set(os.sched_getaffinity(0)) - {loop_cpu} or {loop_cpu})
+            os.sched_setaffinity(0, set(other_cpus(loop_cpu)) or {loop_cpu})
         try:
             with sync_playwright() as pw:
                 time.sleep(args.baseline)
@@ -658,7 +658,7 @@ def main() -> None:
     ap.add_argument("--loop-cpu", type=int, default=None, help="pin the control process to this CPU")
     ap.add_argument(
         "--idle-poll",
-        choices=["auto", "on", "off"],
+        choices=IDLE_POLL_CHOICES,
         default="auto",
         help="keep the loop's CPU from idling, as serve does (a SCHED_IDLE poller on the loop's CPU; "
         "default auto: on inside a VM)",

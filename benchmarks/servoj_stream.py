@@ -46,7 +46,13 @@ import host_steal  # noqa: E402  (benchmarks/host_steal.py)
 
 from workstation.hardware.base import LinkState  # noqa: E402
 from workstation.hardware.ur_arm import UrArmConfig, UrRtdeArm  # noqa: E402
-from workstation.service.loop_cpu import IdlePoller, default_loop_cpu, pin_to_cpu, resolve_idle_poll  # noqa: E402
+from workstation.service.loop_cpu import (  # noqa: E402
+    IDLE_POLL_CHOICES,
+    IdlePoller,
+    default_loop_cpu,
+    pin_to_cpu,
+    resolve_idle_poll,
+)
 
 Q0 = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 AMP_RAD = 0.2
@@ -108,7 +114,7 @@ def main() -> int:
     ap.add_argument("--priority", type=int, default=30, help="SCHED_FIFO priority of the loop (default 30)")
     ap.add_argument(
         "--idle-poll",
-        choices=["auto", "on", "off"],
+        choices=IDLE_POLL_CHOICES,
         default="auto",
         help="pin the streaming loop to the last CPU and the peer to the first, each kept awake by a SCHED_IDLE "
         "poller (default auto: on inside a VM, as serve does)",

@@ -7,6 +7,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from workstation.service.loop_cpu import IDLE_POLL_CHOICES
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SEED_SCENARIO = REPO_ROOT / "assets" / "scenarios" / "seed_lesion.json"
 
@@ -41,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     srv.add_argument(
         "--idle-poll",
-        choices=["auto", "on", "off"],
+        choices=IDLE_POLL_CHOICES,
         default="auto",
         help="keep the loop's CPU from idling: virtual machines wake an idle CPU milliseconds late for the "
         "loop's timer; costs that CPU's idle time (default auto: on inside a VM)",

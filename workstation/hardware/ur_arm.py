@@ -325,8 +325,8 @@ class UrRtdeArm:
         self.rt_active = False
         """Whether ur_rtde's receive threads got SCHED_FIFO at the last connect."""
         self.nodelay_sockets = 0
-        self._hangup = _HangupWatch([])
         """How many of ur_rtde's RTDE sockets got TCP_NODELAY at the last connect (2 expected)."""
+        self._hangup = _HangupWatch([])  # ur_rtde's RTDE sockets, polled for a hang-up (connect sets it)
         self.controller_version = ""
         """The PolyScope version the dashboard reports (e.g. "5.11.0.108249"), once connected."""
 

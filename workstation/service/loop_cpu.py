@@ -53,13 +53,22 @@ while True:
 """
 
 
+#: The choices of ``--idle-poll`` (serve and the benchmarks); see ``resolve_idle_poll``.
+IDLE_POLL_CHOICES = ("auto", "on", "off")
+
+
+def other_cpus(cpu: int | None) -> list[int]:
+    """The CPUs this thread may use other than ``cpu``, ascending (all of them for None)."""
+    return sorted(os.sched_getaffinity(0) - {cpu})
+
+
 @contextlib.contextmanager
 def threads_off_cpu(cpu: int | None) -> Iterator[None]:
     """Threads started in the block run on every allowed CPU but ``cpu`` (None, or no other CPU:
     no change). Linux affinity is per thread and inherited at creation: this sets the calling
     thread's and gives it its own back afterwards."""
     before = os.sched_getaffinity(0)
-    others = before - {cpu}
+    others = set(other_cpus(cpu))
     if cpu is None or not others or others == before:
         yield
         return
@@ -84,7 +93,8 @@ def running_in_vm(cpuinfo: str = "/proc/cpuinfo", hypervisor: str = "/sys/hyperv
 
 
 def resolve_idle_poll(choice: str) -> bool:
-    """``on`` / ``off`` / ``auto`` (on inside a VM) → whether to poll; ``ValueError`` otherwise."""
+    """``on`` / ``off`` / ``auto`` (on inside a VM; ``IDLE_POLL_CHOICES``) → whether to poll;
+    ``ValueError`` otherwise."""
     if choice == "on":
         return True
     if choice == "off":

@@ -25,7 +25,7 @@ from workstation.hardware.config import ConfigError, HardwareConfig, load_hardwa
 from workstation.recording.manager import RecordingManager, default_recordings_dir
 from workstation.scene.viewer import SCENE_HZ
 from workstation.service.control_service import ServiceError
-from workstation.service.loop_cpu import threads_off_cpu
+from workstation.service.loop_cpu import other_cpus, threads_off_cpu
 from workstation.service.loop_process import ControlProcess
 
 
@@ -173,7 +173,7 @@ def start_workstation(
 
 def _keep_off_hint(loop_cpu: int | None) -> str:
     """The ready line's advice for a browser on this machine: the CPUs other than the loop's."""
-    others = sorted(set(os.sched_getaffinity(0)) - {loop_cpu}) if loop_cpu is not None else []
+    others = other_cpus(loop_cpu) if loop_cpu is not None else []
     if not others:
         return ""
     return f" (a browser on this machine: taskset -c {','.join(map(str, others))} chromium …)"
