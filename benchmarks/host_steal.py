@@ -101,14 +101,15 @@ class StealMeter:
 
 
 @contextlib.contextmanager
-def spinners(cpus: list[int]) -> Iterator[None]:
-    """Keep each CPU in ``cpus`` 100 % busy (a busy-loop process pinned to it) for the block."""
+def spinners(cpus: list[int]) -> Iterator[list[int]]:
+    """Keep each CPU in ``cpus`` 100 % busy (a busy-loop process pinned to it) for the block;
+    yields the processes' pids."""
     procs = []
     try:
         for c in cpus:
             procs.append(subprocess.Popen([sys.executable, "-c", _SPIN]))
             os.sched_setaffinity(procs[-1].pid, {c})
-        yield
+        yield [p.pid for p in procs]
     finally:
         for p in procs:
             p.kill()

@@ -56,17 +56,7 @@ def test_the_meter_reports_the_difference_over_its_window(monkeypatch: pytest.Mo
 
 def test_spinners_run_pinned_for_the_block_and_are_gone_after() -> None:
     cpu = max(os.sched_getaffinity(0))
-    before = set(os.listdir("/proc"))
-    with host_steal.spinners([cpu]):
-        new = [p for p in set(os.listdir("/proc")) - before if p.isdigit()]
-        spinning = [int(p) for p in new if _cmdline(p).endswith("-c\0" + host_steal._SPIN + "\0")]
+    with host_steal.spinners([cpu]) as spinning:
         assert len(spinning) == 1
         assert os.sched_getaffinity(spinning[0]) == {cpu}
     assert not Path(f"/proc/{spinning[0]}").exists()
-
-
-def _cmdline(pid: str) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_text()
-    except OSError:
-        return ""

@@ -140,6 +140,9 @@ class _ClientPanel:
     sides: Any
     last: dict[str, Any] = field(default_factory=dict)
     record: Any = None  # (record button, stop button, status markdown) when recordings are attached
+    #: The checkbox follows ``Snapshot.enabled`` only from this snapshot on: the ones published
+    #: before the client's own toggle was applied would switch it back (a flicker, once seen by a test).
+    enable_from_seq: int = 0
 
 
 class SceneViewer:
@@ -467,6 +470,8 @@ class SceneViewer:
             ok = self._post(client, svc.enable if enable.value else svc.disable)
             if not ok:
                 enable.value = svc.snapshot().enabled
+            else:  # applied at the loop's next period: the one in progress may not have seen it
+                panel.enable_from_seq = svc.snapshot().seq + 2
 
         @redock.on_click
         def _(_: Any) -> None:
@@ -552,7 +557,7 @@ class SceneViewer:
             if snap.fault:
                 status += f"  \n⚠️ **Fault:** {snap.fault}"
             _set_if_changed(p, "status", p.status, "content", status)
-            if p.enable.value != snap.enabled:
+            if p.enable.value != snap.enabled and snap.seq >= p.enable_from_seq:
                 p.enable.value = snap.enabled
             loop_hz = 1.0 / snap.period_mean_s if snap.period_mean_s > 0 else 0.0
             text = (
