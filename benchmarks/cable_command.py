@@ -79,7 +79,7 @@ def main() -> None:
         peer = CablePeer("virtual", channel, 1, supports_csp=args.mode == "csp").start()
     else:
         channel, port = "239.74.199.1", 45000 + os.getpid() % 10000
-        cmd = [sys.executable, "-m", "workstation.cli", "peers", "cable", "--channel", channel, "--port", str(port)]
+        cmd = [sys.executable, "-m", "workstation", "peers", "cable", "--channel", channel, "--port", str(port)]
         cmd += ["--node-id", "1", "--duration", "120"] + (["--no-csp"] if args.mode == "pp" else [])
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
         assert proc.stdout is not None

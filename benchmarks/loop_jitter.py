@@ -49,8 +49,8 @@ from typing import Any
 
 import numpy as np
 
+from workstation.core.realtime import IDLE_POLL_CHOICES, default_loop_cpu, other_cpus, resolve_idle_poll
 from workstation.scene.chromium import CHROMIUM, CHROMIUM_ARGS
-from workstation.service.loop_cpu import IDLE_POLL_CHOICES, default_loop_cpu, other_cpus, resolve_idle_poll
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import host_steal  # noqa: E402  (benchmarks/host_steal.py)
@@ -142,7 +142,7 @@ def _child(args: argparse.Namespace) -> None:
     """
     import socket
 
-    from workstation.service.serve import SERVER_RT_PRIORITY, raise_priority, start_workstation
+    from workstation.app.serve import SERVER_RT_PRIORITY, raise_priority, start_workstation
 
     priority = raise_priority() if not args.no_nice else "nice 0"
     with socket.socket() as s:
@@ -245,9 +245,8 @@ def _child(args: argparse.Namespace) -> None:
 def _trivial_loop(args: argparse.Namespace) -> None:
     """The machine's own floor: a loop that only sleeps to its deadlines (same schedule and
     SCHED_FIFO priority as the control loop, ~150 µs of work a period), for ``--seconds``."""
-    import contextlib
 
-    from workstation.service.loop_cpu import IdlePoller, default_loop_cpu, pin_to_cpu
+    from workstation.core.realtime import IdlePoller, default_loop_cpu, pin_to_cpu, try_fifo
 
     cpu = args.loop_cpu if args.loop_cpu is not None or not args.idle_poll else default_loop_cpu()
     if cpu is not None:
@@ -255,8 +254,7 @@ def _trivial_loop(args: argparse.Namespace) -> None:
     poller = IdlePoller(cpu) if args.idle_poll and cpu is not None else None
     if poller is not None:
         poller.start()
-    with contextlib.suppress(OSError, AttributeError):
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
+    try_fifo(40)
     T = 1.0 / args.rate
     periods: list[float] = []
     t0 = time.perf_counter()

@@ -35,8 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from workstation.cli import SEED_SCENARIO
-from workstation.headless.scenario import load_scenario
+from workstation.headless.scenario import SEED_SCENARIO, load_scenario
 from workstation.recording.manager import RecordingManager
 from workstation.service.loop_process import ControlProcess, Service
 
@@ -99,7 +98,7 @@ def main() -> None:
     server = viewer = None
     if not args.no_scene:
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-        viewer = SceneViewer(server, svc, scene_hz=30.0)
+        viewer = SceneViewer(server, svc, scene_hz=30.0, lesion_path=load_scenario(SEED_SCENARIO).lesion_path())
         viewer.start()
     root = Path(tempfile.mkdtemp(prefix="sdm-bench-rec-"))
     mgr = RecordingManager(svc, root, scene_server=server)

@@ -23,6 +23,7 @@ Run: ``python benchmarks/servoj_stream.py [--seconds 60] [--rate 500]``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -33,7 +34,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -44,15 +44,16 @@ if str(ROOT) not in sys.path:
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import host_steal  # noqa: E402  (benchmarks/host_steal.py)
 
-from workstation.hardware.base import LinkState  # noqa: E402
-from workstation.hardware.ur_arm import UrArmConfig, UrRtdeArm  # noqa: E402
-from workstation.service.loop_cpu import (  # noqa: E402
+from workstation.core.realtime import (  # noqa: E402
     IDLE_POLL_CHOICES,
     IdlePoller,
     default_loop_cpu,
     pin_to_cpu,
     resolve_idle_poll,
+    scheduled,
 )
+from workstation.hardware.base import LinkState  # noqa: E402
+from workstation.hardware.ur_arm import UrArmConfig, UrRtdeArm  # noqa: E402
 
 Q0 = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 AMP_RAD = 0.2
@@ -92,16 +93,6 @@ def q_cmd(t: float | np.ndarray) -> np.ndarray:
     return Q0 + np.multiply.outer(s, np.linspace(1.0, 0.4, 6))
 
 
-def set_fifo(priority: int) -> Any:
-    """SCHED_FIFO for this thread; the previous (policy, param), or None if not permitted."""
-    try:
-        prev = (os.sched_getscheduler(0), os.sched_getparam(0))
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (AttributeError, OSError):
-        return None
-    return prev
-
-
 def pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if a.size else float("nan")
 
@@ -131,7 +122,7 @@ def main() -> int:
         [
             sys.executable,
             "-m",
-            "workstation.cli",
+            "workstation",
             "peers",
             "ur",
             "--host",
@@ -169,7 +160,8 @@ def main() -> int:
             print(f"connect failed: {st.fault}", file=sys.stderr)
             return 1
         dashboard(host, "peer reset stats")
-        prev = None if args.no_fifo else set_fifo(args.priority)
+        fifo = contextlib.ExitStack()
+        fifo_granted = fifo.enter_context(scheduled(os.SCHED_FIFO, None if args.no_fifo else args.priority))
         sent = np.empty(n)
         cost = np.empty(n)
         age = np.empty(n)
@@ -196,8 +188,7 @@ def main() -> int:
             sent[k] = t
             deadline = t0 + (k + 1) * period
         steal.stop()
-        if prev is not None:
-            os.sched_setscheduler(0, prev[0], prev[1])
+        fifo.close()
         arm.hold()
         time.sleep(0.05)
         with tempfile.TemporaryDirectory() as tmp:
@@ -240,7 +231,7 @@ def main() -> int:
     print(f"  machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at the end (shared, noisy)")
     print(f"  host steal while streaming (/proc/stat): {steal.summary()}")
     print(
-        f"  SCHED_FIFO: loop {'yes' if prev is not None else 'no'}"
+        f"  SCHED_FIFO: loop {'yes' if fifo_granted else 'no'}"
         f" (priority {args.priority}), ur_rtde receive threads {'yes' if arm and arm.rt_active else 'no'},"
         f" peer tick {'yes' if d.get('tick_sched_fifo') else 'no'}"
     )

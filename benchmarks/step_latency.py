@@ -16,18 +16,17 @@ import time
 
 import numpy as np
 
-from workstation.cli import SEED_SCENARIO
 from workstation.control.controller import Controller
 from workstation.control.docking import dock
 from workstation.control.trajectory import Polyline
-from workstation.headless.scenario import load_scenario
-from workstation.kinematics.coupled import CoupledRobot
+from workstation.headless.scenario import SEED_SCENARIO, load_scenario
+from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake import load_default
 
 
 def measure(n_steps: int) -> dict[str, np.ndarray]:
     sc = load_scenario(SEED_SCENARIO)
-    robot = CoupledRobot(load_default())
+    robot = RobotModel(load_default())
     r = np.asarray(sc.entry.point_m)
     n = np.asarray(sc.entry.axis)
     q = dock(robot, r, n, sc.entry.insertion_m).q

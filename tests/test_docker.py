@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from workstation.cli import build_parser
+from workstation.app.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = yaml.safe_load((ROOT / "docker" / "compose.yaml").read_text())

@@ -10,9 +10,9 @@ import numpy as np
 
 from workstation.control.controller import ControllerSettings
 from workstation.control.workspace import ToolWorkspace
-from workstation.kinematics.coupled import CoupledRobot
+from workstation.core.anatomy import DEFAULT_ANATOMY
+from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake import load_default
-from workstation.scene.anatomy import DEFAULT_ANATOMY
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "01_rest_raster.py"
 
@@ -25,7 +25,7 @@ def test_raster_is_on_the_lesion_and_reachable() -> None:
     pts = mod.raster_over_lesion()
     assert pts.shape == (84, 3) and np.all(np.isfinite(pts))
     np.testing.assert_allclose(DEFAULT_ANATOMY.project_to_lesion(pts), pts, atol=1e-12)
-    robot = CoupledRobot(load_default())
+    robot = RobotModel(load_default())
     hole = DEFAULT_ANATOMY.holes()[0]
     ws = ToolWorkspace(
         robot.snake,

@@ -36,7 +36,7 @@ def free_port() -> int:
 
 @pytest.fixture(scope="package")
 def workstation() -> Iterator[Any]:
-    from workstation.service.serve import start_workstation
+    from workstation.app.serve import start_workstation
 
     ws = start_workstation(host="127.0.0.1", port=free_port(), rate_hz=125.0)
     yield ws

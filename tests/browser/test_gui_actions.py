@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from viser import _messages as vm
 
-from workstation.scene.anatomy import DEFAULT_ANATOMY, ray_hit_lesion
+from workstation.core.anatomy import DEFAULT_ANATOMY, ray_hit_lesion
 
 _REMEMBER_WORKER = """
 (() => {

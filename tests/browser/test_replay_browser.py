@@ -43,7 +43,7 @@ def _api(ws: Any, method: str, path: str) -> Any:
 def recorded(tmp_path_factory: pytest.TempPathFactory, browser_context: Any) -> Iterator[tuple[Any, dict[str, Any]]]:
     """A recording made with the GUI's Record / Stop recording buttons (the status line shows
     the elapsed time and size meanwhile), checked through the API."""
-    from workstation.service.serve import start_workstation
+    from workstation.app.serve import start_workstation
 
     folder = tmp_path_factory.mktemp("recordings")
     ws = start_workstation(port=free_port(), rate_hz=125.0, api_port=0, token=TOKEN, recordings_dir=str(folder))

@@ -11,7 +11,7 @@ import pytest
 from workstation.control.controller import ControllerSettings
 from workstation.control.docking import DockResult, dock
 from workstation.headless.scenario import Scenario, load_scenario
-from workstation.kinematics.coupled import CoupledRobot
+from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake import load_default
 
 SEED_PATH = Path(__file__).resolve().parents[2] / "assets" / "scenarios" / "seed_lesion.json"
@@ -22,7 +22,7 @@ class Seed:
     """The seed scenario docked: entry point ``r``, unit axis ``n`` and the docked ``q``."""
 
     scenario: Scenario
-    robot: CoupledRobot
+    robot: RobotModel
     r: np.ndarray
     n: np.ndarray
     insertion_m: float
@@ -37,7 +37,7 @@ class Seed:
 @pytest.fixture(scope="session")
 def seed() -> Seed:
     sc = load_scenario(SEED_PATH)
-    robot = CoupledRobot(load_default())
+    robot = RobotModel(load_default())
     r = np.asarray(sc.entry.point_m, dtype=float)
     n = np.asarray(sc.entry.axis, dtype=float)
     docked = dock(robot, r, n, sc.entry.insertion_m)

@@ -9,13 +9,13 @@ import pytest
 
 from workstation.control.docking import DockingError, dock
 from workstation.kinematics import ur5
-from workstation.kinematics.coupled import CoupledRobot, ToolGeometry
+from workstation.kinematics.coupled import RobotModel, ToolGeometry
 from workstation.kinematics.snake import load_default
 
-ROBOT = CoupledRobot(load_default())
+ROBOT = RobotModel(load_default())
 
 
-def _assert_docked(robot: CoupledRobot, q: np.ndarray, r: np.ndarray, n: np.ndarray, insertion: float) -> None:
+def _assert_docked(robot: RobotModel, q: np.ndarray, r: np.ndarray, n: np.ndarray, insertion: float) -> None:
     assert q.shape == (7,)
     assert q[6] == 0.0
     assert np.all(q[:6] >= ur5.Q_MIN_RAD) and np.all(q[:6] <= ur5.Q_MAX_RAD)

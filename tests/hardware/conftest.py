@@ -80,7 +80,7 @@ class Peer:
 
 def start_peer(host: str, *args: str) -> Peer:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "workstation.cli", "peers", "ur", "--host", host, *args],
+        [sys.executable, "-m", "workstation", "peers", "ur", "--host", host, *args],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,

@@ -32,10 +32,10 @@ def wait_until(pred: Callable[[], T], timeout_s: float, what: str, state: Callab
 
 
 class Peer:
-    """``python -m workstation.cli peers ...`` until ``close``; ``ready`` once its ready line is seen."""
+    """``python -m workstation peers ...`` until ``close``; ``ready`` once its ready line is seen."""
 
     def __init__(self, args: Sequence[str], ready: str) -> None:
-        cmd = [sys.executable, "-m", "workstation.cli", "peers", *args]
+        cmd = [sys.executable, "-m", "workstation", "peers", *args]
         self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()

@@ -26,13 +26,13 @@ _n = itertools.count(1)
 
 
 class PeerProcess:
-    """``python -m workstation.cli peers cable`` on its own multicast group and port."""
+    """``python -m workstation peers cable`` on its own multicast group and port."""
 
     def __init__(self, *extra: str, initial_position: int = 0) -> None:
         n = next(_n)
         self.group = f"239.74.{os.getpid() % 200 + 20}.{n}"
         self.port = 40000 + (os.getpid() * 13 + n) % 20000
-        cmd = [sys.executable, "-m", "workstation.cli", "peers", "cable", "--interface", "udp_multicast"]
+        cmd = [sys.executable, "-m", "workstation", "peers", "cable", "--interface", "udp_multicast"]
         cmd += ["--channel", self.group, "--port", str(self.port), "--node-id", "7"]
         cmd += ["--initial-position", str(initial_position), "--duration", "60", *extra]  # 60 s: a safety net
         self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -27,8 +27,8 @@ from tests.hardware.peers import (
     ur_stats,
     wait_until,
 )
+from workstation.core.anatomy import DEFAULT_ANATOMY
 from workstation.hardware.config import load_hardware_config
-from workstation.scene.anatomy import DEFAULT_ANATOMY
 from workstation.service.control_service import ControlService, ServiceError, docked_q
 from workstation.service.loop_process import ControlProcess
 
@@ -248,7 +248,7 @@ def test_serve_hardware_runs_against_the_peers_and_quits_on_sigint(tmp_path: Pat
     cfg.write_text(hardware_toml(host, group, port))
     scene_port, api_port = free_port(), free_port()
     token = "s" * 32
-    cmd = [sys.executable, "-m", "workstation.cli", "serve", "--hardware", str(cfg)]
+    cmd = [sys.executable, "-m", "workstation", "serve", "--hardware", str(cfg)]
     cmd += ["--port", str(scene_port), "--api-port", str(api_port)]
     proc = subprocess.Popen(
         cmd,
@@ -293,7 +293,7 @@ def test_serve_hardware_refuses_a_bad_config_in_one_line(tmp_path: Path) -> None
     cfg = tmp_path / "hw.toml"
     cfg.write_text('[arm]\nhots = "x"\n[cable]\n')
     r = subprocess.run(
-        [sys.executable, "-m", "workstation.cli", "serve", "--hardware", str(cfg), "--api-port", "0"],
+        [sys.executable, "-m", "workstation", "serve", "--hardware", str(cfg), "--api-port", "0"],
         cwd=Path(__file__).resolve().parents[2],
         capture_output=True,
         text=True,

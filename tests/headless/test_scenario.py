@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from workstation import cli
+from workstation.app import cli
 from workstation.headless import simulate
 from workstation.headless.scenario import ScenarioError, load_scenario, parse_scenario
 
@@ -229,7 +229,7 @@ def test_cli_subprocess_bad_scenario(tmp_path: Path) -> None:
     bad = _write(tmp_path, d, "BAD.json")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.run(
-        [sys.executable, "-m", "workstation.cli", "simulate", str(bad)],
+        [sys.executable, "-m", "workstation", "simulate", str(bad)],
         cwd=ROOT,
         env=env,
         capture_output=True,

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from workstation.core.state import FRAME_COLUMNS
 from workstation.headless import simulate
 from workstation.headless.scenario import load_scenario
 from workstation.kinematics.snake_physics import SnakePlant
@@ -73,7 +74,7 @@ def run(tmp_path_factory) -> Run:
 def test_outputs_written(run: Run) -> None:
     assert (run.out / "frames.csv").is_file() and (run.out / "summary.json").is_file()
     assert set(REQUIRED) <= set(run.header)
-    assert set(simulate.COLUMNS) <= set(run.header)
+    assert set(FRAME_COLUMNS) <= set(run.header)
     n = run.summary.frames
     assert n > 100
     assert all(len(v) == n for v in run.cols.values())

@@ -8,10 +8,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from workstation.kinematics import ur5
-from workstation.kinematics.coupled import CoupledRobot, KinematicsError, ToolGeometry
+from workstation.kinematics.coupled import KinematicsError, RobotModel, ToolGeometry
 from workstation.kinematics.snake import load_default
 
-ROBOT = CoupledRobot(load_default())
+ROBOT = RobotModel(load_default())
 H = 1e-6
 
 q_strategy = st.tuples(*(st.floats(-3.0, 3.0) for _ in range(6)), st.floats(0.0002, 0.0088)).map(lambda t: np.array(t))

@@ -13,9 +13,9 @@ SHORT_SCENARIO = Path(__file__).resolve().parent / "data" / "short_lesion.json"
 
 
 def run_cli(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[str]:
-    """``python -m workstation.cli ARGS`` in this checkout; fails the test on a non-zero exit."""
+    """``python -m workstation ARGS`` in this checkout; fails the test on a non-zero exit."""
     proc = subprocess.run(
-        [sys.executable, "-m", "workstation.cli", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout_s
+        [sys.executable, "-m", "workstation", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout_s
     )
     assert proc.returncode == 0, f"workstation {' '.join(args)} exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}"
     return proc

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from workstation.core import anatomy as anat
 from workstation.kinematics.snake_physics import SnakePlant
-from workstation.scene import anatomy as anat
+from workstation.scene import meshes
 from workstation.scene.viewer import rcm_color, tube_mesh
 
 A = anat.DEFAULT_ANATOMY
 
 
 def test_cup_is_a_hemispherical_shell_with_open_holes() -> None:
-    mesh = anat.cup_mesh(A)
+    mesh = meshes.cup_mesh(A)
     c = np.asarray(A.cup_center_m)
     r = np.linalg.norm(mesh.vertices - c, axis=1)
     r_out = A.cup_outer_diameter_m / 2
@@ -33,7 +34,7 @@ def test_cup_is_a_hemispherical_shell_with_open_holes() -> None:
 
 
 def test_lesion_mesh_volume_and_ray_pick() -> None:
-    les = anat.lesion_mesh(A)
+    les = meshes.lesion_mesh(A)
     assert abs(les.volume - A.lesion_volume_m3) / A.lesion_volume_m3 < 0.02
     assert 10e-6 <= les.volume <= 13e-6  # 10–13 cm³
     R, c = A.lesion_frame()

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from workstation.control.qp import QpStatus
-from workstation.scene.anatomy import DEFAULT_ANATOMY
-from workstation.service.control_service import ControlService, Mode, NotHolderError, ServiceError
+from workstation.core.anatomy import DEFAULT_ANATOMY
+from workstation.core.state import Mode
+from workstation.service.control_service import ControlService, NotHolderError, ServiceError
 
 A = "browser-1"
 B = "browser-2"
@@ -40,12 +41,12 @@ def test_nothing_moves_until_enabled(svc: ControlService) -> None:
     for _ in range(20):
         snap = svc.tick()
     assert snap.mode == Mode.DISABLED.value and not snap.enabled
-    assert svc.driver.commands == 0
+    assert svc.robot_io.commands == 0
     np.testing.assert_array_equal(snap.q, q0)
     svc.enable(A)
     for _ in range(20):
         snap = svc.tick()
-    assert snap.enabled and svc.driver.commands == 20
+    assert snap.enabled and svc.robot_io.commands == 20
     assert np.linalg.norm(np.asarray(snap.q) - q0) > 1e-4
 
 
@@ -64,11 +65,11 @@ def test_estop_stops_at_once_and_latches(svc: ControlService) -> None:
     for _ in range(10):
         svc.tick()
     moving_q = np.array(svc.snapshot().q)
-    commands = svc.driver.commands
+    commands = svc.robot_io.commands
     svc.estop(B)  # anyone may press it, also a client without the lease
     for _ in range(30):
         snap = svc.tick()
-    assert svc.driver.commands == commands
+    assert svc.robot_io.commands == commands
     np.testing.assert_array_equal(snap.q, moving_q)
     assert snap.estop and snap.mode == Mode.ESTOP.value and not snap.enabled
     assert svc.estop_by == B
@@ -79,7 +80,7 @@ def test_estop_stops_at_once_and_latches(svc: ControlService) -> None:
     svc.reset_estop(A)
     snap = svc.tick()
     assert not snap.estop and snap.mode == Mode.DISABLED.value  # still disabled after the reset
-    assert svc.driver.commands == commands
+    assert svc.robot_io.commands == commands
     svc.enable(A)
     assert svc.tick().enabled
 
@@ -156,17 +157,17 @@ def test_failed_solve_holds(svc: ControlService) -> None:
 
     svc.controller.step = failing  # type: ignore[method-assign]
     before = svc.snapshot()
-    commands = svc.driver.commands
+    commands = svc.robot_io.commands
     for _ in range(10):
         snap = svc.tick()
         np.testing.assert_array_equal(snap.q, before.q)  # every period: the same q, never a jump
-    assert svc.driver.commands == commands + 10  # holding re-sends the last commanded q (servo stream alive)
+    assert svc.robot_io.commands == commands + 10  # holding re-sends the last commanded q (servo stream alive)
     np.testing.assert_array_equal(snap.reference_m, before.reference_m)  # the reference waits too
     assert snap.mode == Mode.HOLD.value and snap.status == "infeasible" and snap.message == "injected"
     assert snap.held_steps == 10
     svc.controller.step = real_step  # type: ignore[method-assign]
     assert svc.tick().status == "solved"
-    assert svc.driver.commands == commands + 11
+    assert svc.robot_io.commands == commands + 11
 
 
 def test_redock_only_when_disabled(svc: ControlService) -> None:

@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from workstation.core.state import Mode
 from workstation.hardware.sim import SimArm, SimCable
-from workstation.service.control_service import ControlService, Mode, ServiceError
+from workstation.service.control_service import ControlService, ServiceError
 
 A = "browser-1"
 
@@ -26,13 +27,13 @@ def moving() -> ControlService:
 
 
 def _arm(svc: ControlService) -> SimArm:
-    assert isinstance(svc.driver.arm, SimArm)
-    return svc.driver.arm
+    assert isinstance(svc.robot_io.arm, SimArm)
+    return svc.robot_io.arm
 
 
 def _cable(svc: ControlService) -> SimCable:
-    assert isinstance(svc.driver.cable, SimCable)
-    return svc.driver.cable
+    assert isinstance(svc.robot_io.cable, SimCable)
+    return svc.robot_io.cable
 
 
 def test_a_lost_arm_link_stops_motion_in_the_same_period(moving: ControlService) -> None:

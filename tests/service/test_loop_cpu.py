@@ -14,9 +14,8 @@ from pathlib import Path
 import pytest
 
 from tests.service.pollers import pollers
-from workstation.scene.anatomy import DEFAULT_ANATOMY
-from workstation.service.control_service import docked_q
-from workstation.service.loop_cpu import (
+from workstation.core.anatomy import DEFAULT_ANATOMY
+from workstation.core.realtime import (
     IdlePoller,
     available_cpus,
     check_cpu,
@@ -25,6 +24,7 @@ from workstation.service.loop_cpu import (
     running_in_vm,
     threads_off_cpu,
 )
+from workstation.service.control_service import docked_q
 from workstation.service.loop_process import ControlProcess
 
 REPO = Path(__file__).resolve().parents[2]
@@ -77,7 +77,7 @@ def test_poller_dies_with_a_killed_parent() -> None:
     code = textwrap.dedent(
         """
         import sys, time
-        from workstation.service.loop_cpu import IdlePoller, default_loop_cpu
+        from workstation.core.realtime import IdlePoller, default_loop_cpu
         p = IdlePoller(default_loop_cpu())
         p.start()
         print(p.pid, flush=True)
@@ -177,7 +177,7 @@ def test_threads_off_the_only_cpu_stay_where_they_are() -> None:
 
 @pytest.mark.skipif(len(available_cpus()) < 2, reason="needs two CPUs")
 def test_the_workstation_threads_keep_off_a_pinned_loop_cpu(tmp_path: Path) -> None:
-    from workstation.service.serve import start_workstation
+    from workstation.app.serve import start_workstation
 
     cpu = default_loop_cpu()
     ws = start_workstation(port=0, rate_hz=125.0, loop_cpu=cpu, recordings_dir=str(tmp_path))

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from workstation.scene.anatomy import DEFAULT_ANATOMY
+from workstation.core.anatomy import DEFAULT_ANATOMY
 from workstation.service.control_service import NotHolderError, ServiceError, docked_q
 from workstation.service.loop_process import ControlProcess
 

@@ -13,8 +13,8 @@ import urllib.request
 from pathlib import Path
 
 from tests.service.pollers import pollers
-from workstation.cli import build_parser
-from workstation.service.loop_cpu import running_in_vm
+from workstation.app.cli import build_parser
+from workstation.core.realtime import running_in_vm
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -34,7 +34,7 @@ def test_serve_defaults_and_options() -> None:
 
 def test_serve_refuses_a_cpu_it_cannot_use() -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "workstation.cli", "serve", "--loop-cpu", "4096", "--api-port", "0"],
+        [sys.executable, "-m", "workstation", "serve", "--loop-cpu", "4096", "--api-port", "0"],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -57,7 +57,7 @@ def test_serve_prints_the_url_and_exits_cleanly_on_sigint(tmp_path: Path) -> Non
     env = {k: v for k, v in os.environ.items() if k != "WORKSTATION_TOKEN"}
     env["WORKSTATION_TOKEN_FILE"] = str(token_file)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "workstation.cli", "serve", "--port", str(port), "--api-port", str(api_port)],
+        [sys.executable, "-m", "workstation", "serve", "--port", str(port), "--api-port", str(api_port)],
         cwd=ROOT,
         env=env,
         stdout=subprocess.PIPE,

@@ -5,7 +5,8 @@ from __future__ import annotations
 import os
 import threading
 
-from workstation.service.serve import SERVER_RT_PRIORITY, realtime_threads, start_workstation
+from workstation.app.serve import SERVER_RT_PRIORITY, start_workstation
+from workstation.core.realtime import scheduled
 
 
 def _policy(tid: int) -> int:
@@ -45,7 +46,7 @@ def test_threads_started_inside_get_sched_rr_and_the_caller_gets_its_policy_back
         g.join()
 
     report: list[str] = []
-    with realtime_threads(SERVER_RT_PRIORITY, report):
+    with scheduled(os.SCHED_RR, SERVER_RT_PRIORITY, report):
         t = threading.Thread(target=worker)
         t.start()
     go.set()
@@ -63,7 +64,7 @@ def test_threads_started_inside_get_sched_rr_and_the_caller_gets_its_policy_back
 def test_none_changes_nothing() -> None:
     report: list[str] = []
     seen: list[int] = []
-    with realtime_threads(None, report):
+    with scheduled(os.SCHED_RR, None, report):
         t = threading.Thread(target=lambda: seen.append(os.sched_getscheduler(0)))
         t.start()
         t.join()

@@ -7,7 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from workstation.service.control_service import ControlService, Snapshot
+from workstation.core.state import Snapshot
+from workstation.service.control_service import ControlService
 from workstation.service.snapshot_ring import SnapshotRing, buffer_bytes, snapshots_equal
 
 

@@ -171,7 +171,7 @@ class _Api:
         if ws is None:
             hole = svc.holes[key[0]]
             ws = ToolWorkspace(
-                svc.robot.snake, svc.robot.tool, np.asarray(hole.point_m), np.asarray(hole.axis), math.radians(key[1])
+                svc.model.snake, svc.model.tool, np.asarray(hole.point_m), np.asarray(hole.axis), math.radians(key[1])
             )
             self._workspaces[key] = ws
         return ws

@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from workstation.service.control_service import Snapshot
+from workstation.core.state import Snapshot
 
 #: Largest magnitude of a coordinate accepted in a request [m] (the UR5 reaches ~0.85 m).
 COORD_MAX_M = 10.0

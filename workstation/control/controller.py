@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
 from workstation.control.constraints import (
     EntryCone,
@@ -37,11 +36,9 @@ from workstation.control.constraints.base import BoxConstraint, RowConstraint
 from workstation.control.constraints.rcm import LINEARIZATION_MARGIN, perpendicular_basis, reference_direction
 from workstation.control.entry import checked_entry
 from workstation.control.qp import PiqpSolver, QpProblem, QpStatus
+from workstation.core.types import FloatArray
 from workstation.kinematics import ur5
-from workstation.kinematics.coupled import CoupledRobot
-
-FloatArray = NDArray[np.float64]
-
+from workstation.kinematics.coupled import RobotModel
 
 #: Plain words for the box constraints that usually explain why the tip cannot follow.
 _MEANING = {
@@ -196,12 +193,12 @@ class Controller:
 
     def __init__(
         self,
-        robot: CoupledRobot,
+        robot: RobotModel,
         rcm_m: Sequence[float] | FloatArray,
         entry_axis: Sequence[float] | FloatArray,
         settings: ControllerSettings | None = None,
     ) -> None:
-        self.robot = robot
+        self.model = robot
         self.settings = settings or ControllerSettings()
         self.set_entry(rcm_m, entry_axis)
         s = self.settings
@@ -244,7 +241,7 @@ class Controller:
 
         ``tip_start`` is the model tip at ``q_start`` (None: ``q`` is the start of the period).
         """
-        st, cp = self.robot.linearize(q, self.rcm_m)
+        st, cp = self.model.linearize(q, self.rcm_m)
         E = perpendicular_basis(st.axis, self._m_ref)
         ctx = StepContext(
             q=q,
@@ -308,10 +305,10 @@ class Controller:
         # the result exceeds the guard (and grew), or the true tip moved faster than the limit,
         # shorten the step: every row is linear, so α·Δq stays feasible, and the second-order
         # error shrinks like α².
-        d, tip = self.robot.rcm_distance_and_tip(qk, self.rcm_m)
+        d, tip = self.model.rcm_distance_and_tip(qk, self.rcm_m)
         v_dt = self.settings.tip_speed_max_m_s * dt_s
         if d > self._rcm_guard_m or _dist(tip, tip_start) > v_dt:
-            d0 = self.robot.rcm_distance(q0, self.rcm_m)
+            d0 = self.model.rcm_distance(q0, self.rcm_m)
             step = qk - q0
             alpha = 1.0
             while (d > self._rcm_guard_m and d > d0) or _dist(tip, tip_start) > v_dt:
@@ -320,7 +317,7 @@ class Controller:
                     msg = f"no step keeps the RCM within ε and the tip speed (RCM distance {d * 1e3:.4f} mm)"
                     return self._hold(q0, QpStatus.NUMERICS, msg, t0, solve_us, iters)
                 qk = q0 + alpha * step
-                d, tip = self.robot.rcm_distance_and_tip(qk, self.rcm_m)
+                d, tip = self.model.rcm_distance_and_tip(qk, self.rcm_m)
         return StepResult(
             q_next=qk,
             dq=qk - q0,

@@ -20,14 +20,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
 from workstation.control.entry import checked_entry
+from workstation.core.types import FloatArray
 from workstation.kinematics import ur5
-from workstation.kinematics.coupled import CoupledRobot
-
-FloatArray = NDArray[np.float64]
+from workstation.kinematics.coupled import RobotModel
 
 
 class DockingError(ValueError):
@@ -51,7 +49,7 @@ class DockResult:
     score: float
 
 
-def _residual(robot: CoupledRobot, theta: FloatArray, goal: FloatArray, n: FloatArray) -> FloatArray:
+def _residual(robot: RobotModel, theta: FloatArray, goal: FloatArray, n: FloatArray) -> FloatArray:
     arm = ur5.axes_and_flange(theta)
     a = arm.R[:, 2]
     p_b = arm.p + robot.tool.flange_to_snakebase_m * a
@@ -65,7 +63,7 @@ def _score(theta: FloatArray) -> float:
 
 
 def dock(
-    robot: CoupledRobot,
+    robot: RobotModel,
     entry_point_m: FloatArray,
     entry_axis: FloatArray,
     insertion_m: float,

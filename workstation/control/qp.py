@@ -23,9 +23,8 @@ from typing import NamedTuple
 
 import numpy as np
 import piqp
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from workstation.core.types import FloatArray
 
 #: Scale from SI (m, rad) to the solver's units (mm, mrad).
 SCALE = 1000.0

@@ -18,12 +18,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from workstation.core.types import FloatArray
 from workstation.kinematics.coupled import ToolGeometry
 from workstation.kinematics.snake import SnakeModel
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

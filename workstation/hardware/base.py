@@ -21,10 +21,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Protocol
 
-import numpy as np
-from numpy.typing import NDArray
-
-FloatArray = NDArray[np.float64]
+from workstation.core.types import FloatArray
 
 
 class LinkState(StrEnum):

@@ -15,7 +15,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from workstation.hardware.base import ArmState, CableState, FloatArray, LinkState
+from workstation.core.types import FloatArray
+from workstation.hardware.base import ArmState, CableState, LinkState
 
 
 def _frozen(a: FloatArray) -> FloatArray:

@@ -54,13 +54,14 @@ import select
 import socket
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from workstation.hardware.base import ArmState, FloatArray, LinkState
+from workstation.core.realtime import scheduled
+from workstation.core.types import FloatArray
+from workstation.hardware.base import ArmState, LinkState
 
 RTDE_PORT = 30004
 DASHBOARD_PORT = 29999
@@ -410,7 +411,8 @@ class UrRtdeArm:
                 self._teardown()
                 return f"rate 500 Hz needs an e-Series controller (software ≥ 5); the controller runs {version}"
             flags = ctrl_mod.RTDEControlInterface.FLAG_UPLOAD_SCRIPT | ctrl_mod.RTDEControlInterface.FLAG_NO_EXT_FT
-            with self._inherited_rt_priority():
+            prio = self.config.rt_priority if self.config.rt_priority > 0 else None
+            with scheduled(os.SCHED_FIFO, prio) as self.rt_active:  # ur_rtde's threads inherit it
                 self._rtde_r = recv_mod.RTDEReceiveInterface(cfg.host, float(cfg.rate_hz), RECEIVE_VARIABLES)
                 self._rtde_c = ctrl_mod.RTDEControlInterface(cfg.host, float(cfg.rate_hz), flags)
             if not self._rtde_c.setWatchdog(float(cfg.watchdog_min_hz)):
@@ -426,25 +428,6 @@ class UrRtdeArm:
             self._last_ts = None
             self._offset_s = None
         return ""
-
-    @contextlib.contextmanager
-    def _inherited_rt_priority(self) -> Iterator[None]:
-        """SCHED_FIFO at ``rt_priority`` for the calling thread while the block runs (threads it starts keep it)."""
-        self.rt_active = False
-        prev: tuple[int, Any] | None = None
-        if self.config.rt_priority > 0:
-            try:
-                prev = (os.sched_getscheduler(0), os.sched_getparam(0))
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.config.rt_priority))
-                self.rt_active = True
-            except (AttributeError, OSError):
-                prev = None
-        try:
-            yield
-        finally:
-            if prev is not None:
-                with contextlib.suppress(OSError):
-                    os.sched_setscheduler(0, prev[0], prev[1])
 
     def _modules(self) -> tuple[Any, Any, Any]:
         ctrl, recv, dash = self._mods

@@ -24,6 +24,10 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from workstation.control.controller import ControllerError, ControllerSettings
+from workstation.core.anatomy import LesionPath
+
+#: The shipped lesion scenario (the 2014 report's experiment on the default anatomy).
+SEED_SCENARIO = Path(__file__).resolve().parents[2] / "assets" / "scenarios" / "seed_lesion.json"
 
 
 class ScenarioError(ValueError):
@@ -116,6 +120,11 @@ class Scenario(_Strict):
     def path_array(self) -> np.ndarray:
         """The path [m]. Shape (N, 3)."""
         return np.asarray(self.path_m, dtype=float)
+
+    def lesion_path(self) -> LesionPath:
+        """The path as the workstation runs it, through this scenario's entry."""
+        e = self.entry.point_m
+        return LesionPath((float(e[0]), float(e[1]), float(e[2])), self.path_array(), self.speed_m_s, self.closed)
 
     def controller_settings(self) -> ControllerSettings:
         """Default settings with this scenario's overrides; errors name the field."""

@@ -19,119 +19,30 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from workstation.control.controller import Controller, ControllerSettings
 from workstation.control.docking import dock
 from workstation.control.trajectory import Polyline
 from workstation.control.workspace import ToolWorkspace
+from workstation.core.state import FRAME_COLUMNS
+from workstation.core.types import FloatArray
 from workstation.headless.scenario import Scenario, ScenarioError
-from workstation.kinematics.coupled import CoupledRobot
+from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake import SnakeModel, load_default
 from workstation.kinematics.snake_physics import SnakePlant
-
-FloatArray = NDArray[np.float64]
-
-COLUMNS = (
-    "t_s",
-    "q1",
-    "q2",
-    "q3",
-    "q4",
-    "q5",
-    "q6",
-    "q_sdm_m",
-    "target_x_m",
-    "target_y_m",
-    "target_z_m",
-    "tip_x_m",
-    "tip_y_m",
-    "tip_z_m",
-    "model_tip_x_m",
-    "model_tip_y_m",
-    "model_tip_z_m",
-    "tip_error_m",
-    "rcm_dist_m",
-    "shaft_s_m",
-    "step_us",
-    "solve_us",
-    "status",
-    "phase",
-)
-
-
-@dataclass(frozen=True)
-class Summary:
-    """Figures of a run; tracking figures over ``track`` frames only (SI units)."""
-
-    scenario: str
-    rate_hz: float
-    speed_m_s: float
-    frames: int
-    track_frames: int
-    duration_s: float
-    tip_error_mean_m: float
-    tip_error_std_m: float
-    tip_error_p99_m: float
-    tip_error_max_m: float
-    tip_error_max_at_s: float
-    tip_error_max_at_m: list[float]
-    model_error_max_m: float
-    rcm_dist_max_m: float
-    eps_m: float
-    cable_min_m: float
-    cable_max_m: float
-    step_us_median: float
-    step_us_p99: float
-    step_us_max: float
-    held_frames: int
-    statuses: dict[str, int]
-
-    def table(self) -> str:
-        mm = 1000.0
-        rows = [
-            ("scenario", self.scenario),
-            (
-                "frames (track)",
-                f"{self.frames} ({self.track_frames}) at {self.rate_hz:g} Hz, {self.duration_s:.1f} s",
-            ),
-            ("tip speed", f"{self.speed_m_s * mm:.1f} mm/s"),
-            (
-                "tip error mean ± std",
-                f"{self.tip_error_mean_m * mm:.4f} ± {self.tip_error_std_m * mm:.4f} mm",
-            ),
-            (
-                "tip error p99 / max",
-                f"{self.tip_error_p99_m * mm:.4f} / {self.tip_error_max_m * mm:.4f} mm",
-            ),
-            ("worst at", f"t = {self.tip_error_max_at_s:.2f} s"),
-            ("model vs plant tip, max", f"{self.model_error_max_m * mm:.4f} mm"),
-            (
-                "RCM distance max (ε)",
-                f"{self.rcm_dist_max_m * mm:.4f} mm ({self.eps_m * mm:.2f} mm)",
-            ),
-            ("cable range used", f"{self.cable_min_m * mm:.3f} .. {self.cable_max_m * mm:.3f} mm"),
-            (
-                "step median / p99 / max",
-                f"{self.step_us_median:.0f} / {self.step_us_p99:.0f} / {self.step_us_max:.0f} µs",
-            ),
-            ("held frames", f"{self.held_frames} {self.statuses}"),
-        ]
-        w = max(len(k) for k, _ in rows)
-        line = "-" * (w + 3 + max(len(v) for _, v in rows))
-        return "\n".join([line, *(f"{k:<{w}} | {v}" for k, v in rows), line])
+from workstation.recording.summary import Summary, SummaryError, summarize
 
 
 class SimulationError(RuntimeError):
     """The scenario cannot be run (unreachable path points, docking failure)."""
 
 
-def plant_tip_world(robot: CoupledRobot, plant: SnakePlant, q: FloatArray) -> FloatArray:
+def plant_tip_world(robot: RobotModel, plant: SnakePlant, q: FloatArray) -> FloatArray:
     """Tip of the physical snake at ``q``: ``T_world_snakebase · p_base_tip(plant)`` [m]."""
     T = robot.T_world_snakebase(q)
     return T[:3, :3] @ plant.tip(float(q[6])) + T[:3, 3]
@@ -143,7 +54,7 @@ def _path_index(track: Polyline, s_m: float, n_points: int) -> int:
 
 
 def dry_run(
-    robot: CoupledRobot,
+    robot: RobotModel,
     r: FloatArray,
     n: FloatArray,
     settings: ControllerSettings,
@@ -189,7 +100,7 @@ def run(
     Returns the summary and the recorded columns (numeric ones as arrays).
     """
     settings = scenario.controller_settings()
-    robot = CoupledRobot(snake or load_default())
+    robot = RobotModel(snake or load_default())
     plant = plant or SnakePlant()
     entry = scenario.entry
     r = np.asarray(entry.point_m, dtype=float)
@@ -234,7 +145,7 @@ def run(
                 f"{', '.join(binding) or 'none'}); no motion was started"
             )
 
-    cols: dict[str, list[Any]] = {c: [] for c in COLUMNS}
+    cols: dict[str, list[Any]] = {c: [] for c in FRAME_COLUMNS}
     for k in range(n_frames):
         t = k * dt
         ref, phase, _ = reference(k)
@@ -257,67 +168,29 @@ def run(
             res.status.value,
             phase,
         )
-        for c, val in zip(COLUMNS, row, strict=True):
+        for c, val in zip(FRAME_COLUMNS, row, strict=True):
             cols[c].append(val)
 
     data = {
         c: (np.asarray(v_) if c not in ("status", "phase") else np.asarray(v_, dtype=object)) for c, v_ in cols.items()
     }
-    summary = summarize(scenario, settings.eps_m, data)
+    try:
+        summary = summarize(scenario, settings.eps_m, data)
+    except SummaryError as exc:
+        raise SimulationError(str(exc)) from None
     if out_dir is not None:
         write_outputs(Path(out_dir), data, summary)
     return summary, data
-
-
-def summarize(scenario: Scenario, eps_m: float, data: dict[str, np.ndarray]) -> Summary:
-    track = data["phase"] == "track"
-    if not np.any(track):
-        raise SimulationError("the run has no track frames")
-    err = data["tip_error_m"][track].astype(float)
-    i_max = int(np.argmax(err))
-    idx = np.flatnonzero(track)[i_max]
-    model_err = np.linalg.norm(
-        np.column_stack([data[f"tip_{a}_m"] - data[f"model_tip_{a}_m"] for a in "xyz"]).astype(float),
-        axis=1,
-    )
-    step = data["step_us"].astype(float)
-    statuses: dict[str, int] = {}
-    for s in data["status"]:
-        statuses[str(s)] = statuses.get(str(s), 0) + 1
-    return Summary(
-        scenario=scenario.name,
-        rate_hz=scenario.rate_hz,
-        speed_m_s=scenario.speed_m_s,
-        frames=len(step),
-        track_frames=int(track.sum()),
-        duration_s=float(data["t_s"][-1]),
-        tip_error_mean_m=float(err.mean()),
-        tip_error_std_m=float(err.std()),
-        tip_error_p99_m=float(np.percentile(err, 99)),
-        tip_error_max_m=float(err.max()),
-        tip_error_max_at_s=float(data["t_s"][idx]),
-        tip_error_max_at_m=[float(data[f"tip_{a}_m"][idx]) for a in "xyz"],
-        model_error_max_m=float(model_err.max()),
-        rcm_dist_max_m=float(data["rcm_dist_m"].astype(float).max()),
-        eps_m=eps_m,
-        cable_min_m=float(data["q_sdm_m"].min()),
-        cable_max_m=float(data["q_sdm_m"].max()),
-        step_us_median=float(np.median(step)),
-        step_us_p99=float(np.percentile(step, 99)),
-        step_us_max=float(step.max()),
-        held_frames=int(sum(n for s, n in statuses.items() if s != "solved")),
-        statuses=statuses,
-    )
 
 
 def write_outputs(out: Path, data: dict[str, np.ndarray], summary: Summary) -> None:
     out.mkdir(parents=True, exist_ok=True)
     with (out / "frames.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(COLUMNS)
+        w.writerow(FRAME_COLUMNS)
         n = len(data["t_s"])
         for i in range(n):
-            w.writerow([_fmt(data[c][i]) for c in COLUMNS])
+            w.writerow([_fmt(data[c][i]) for c in FRAME_COLUMNS])
     (out / "summary.json").write_text(json.dumps(asdict(summary), indent=2) + "\n")
 
 
@@ -342,7 +215,7 @@ def main_simulate(scenario_path: str, out: str | None, allow_lag: bool = False, 
         t0 = time.perf_counter()
         summary, data = run(sc, out, allow_lag=allow_lag)
         if record and out is not None:
-            from workstation.recording.headless import record_simulation
+            from workstation.headless.record import record_simulation
 
             rec = record_simulation(sc, data, out, progress=lambda m: print(m, flush=True))
             sizes = ", ".join(

@@ -39,12 +39,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
+from workstation.core.types import FloatArray
 from workstation.kinematics.snake import Q_SDM_MAX_M, SNAKE_LENGTH_M, SnakeModel
-
-FloatArray = NDArray[np.float64]
 
 REQUIRED_COLUMNS = ("q_sdm_m", "tip_x_m", "tip_y_m", "tip_z_m")
 #: Fewest usable rows: 3 sines (9 parameters) + up to 9 Bernstein coefficients, plus margin.

@@ -31,12 +31,10 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
+from workstation.core.types import FloatArray
 from workstation.kinematics import ur5
 from workstation.kinematics.snake import SnakeModel
-
-FloatArray = NDArray[np.float64]
 
 
 class KinematicsError(ValueError):
@@ -125,7 +123,7 @@ def _check_q(q: FloatArray) -> FloatArray:
     return q
 
 
-class CoupledRobot:
+class RobotModel:
     """Forward kinematics and Jacobians of UR5 + tool + fitted snake."""
 
     def __init__(self, snake: SnakeModel, tool: ToolGeometry | None = None) -> None:

@@ -30,9 +30,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from workstation.core.types import FloatArray
 
 #: Cable range [m] (report eq. 9).
 Q_SDM_MAX_M = 0.009

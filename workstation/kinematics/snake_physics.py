@@ -46,9 +46,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from workstation.core.types import FloatArray
 
 #: Accepted excursion outside ``[0, q_max]`` [m] (round-off from callers); clamped.
 Q_TOLERANCE_M = 1e-9

@@ -20,9 +20,8 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from workstation.core.types import FloatArray
 
 #: UR5 DH parameters (UR's published values; report table 1 rounds them).
 D_M = (0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823)

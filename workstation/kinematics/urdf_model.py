@@ -30,11 +30,10 @@ from pathlib import Path
 
 import numpy as np
 import yourdfpy
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from workstation.core.types import FloatArray
 from workstation.kinematics.ur5 import JOINT_NAMES
-
-FloatArray = NDArray[np.float64]
 
 #: Distribution (PyPI name) that ships the URDF and its meshes.
 DISTRIBUTION = "example-robot-data"

@@ -73,6 +73,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from workstation.core.realtime import try_fifo
+
 RTDE_PORT = 30004
 DASHBOARD_PORT = 29999
 SCRIPT_PORT = 30003
@@ -607,7 +609,7 @@ class UrPeer:
     # ---- controller tick --------------------------------------------------------------------
     def _tick_loop(self) -> None:
         """The controller tick at ``rate_hz`` (SCHED_FIFO if the OS allows it; see ``stats``)."""
-        self.tick_sched_fifo = os.sched_getscheduler(0) == os.SCHED_FIFO or _try_sched_fifo(20)
+        self.tick_sched_fifo = os.sched_getscheduler(0) == os.SCHED_FIFO or try_fifo(20).startswith("SCHED_FIFO")
         with self.lock:
             self.stats["tick_sched_fifo"] = self.tick_sched_fifo
         tick = 0
@@ -906,15 +908,6 @@ class UrPeer:
                     json.dump(self.dump(), f)
 
 
-def _try_sched_fifo(priority: int) -> bool:
-    """Put the calling thread under SCHED_FIFO at ``priority``; False where not permitted."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (AttributeError, OSError):
-        return False
-    return True
-
-
 _REGISTER_TABLES = (
     ("output_int_register_", "out_int"),
     ("output_double_register_", "out_double"),
@@ -1034,7 +1027,7 @@ def main(argv: list[str]) -> int:
     )
     poller = None
     if args.cpu is not None or args.idle_poll:
-        from workstation.service.loop_cpu import IdlePoller, available_cpus, pin_to_cpu
+        from workstation.core.realtime import IdlePoller, available_cpus, pin_to_cpu
 
         cpu = available_cpus()[0] if args.cpu is None else args.cpu
         try:
@@ -1048,7 +1041,7 @@ def main(argv: list[str]) -> int:
     sys.setswitchinterval(0.0002)  # hand the GIL to a waking tick/socket thread quickly (default 5 ms)
     # All threads (they inherit it) under SCHED_FIFO where permitted, so that a busy machine delays
     # neither the controller tick nor the reading of inputs (a late reader would trip the watchdog).
-    fifo = _try_sched_fifo(20)
+    fifo = try_fifo(20).startswith("SCHED_FIFO")
     peer = UrPeer(cfg)
     try:
         peer.start()

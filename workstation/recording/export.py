@@ -1,7 +1,7 @@
 """Exports: the ``frames.csv`` columns from a telemetry recording, and a self-contained replay HTML.
 
 CSV (``workstation export RUN.mcap --csv OUT.csv``): the columns of the headless simulation's
-``frames.csv`` (``workstation.headless.simulate.COLUMNS``), one row per recorded period:
+``frames.csv`` (``workstation.headless.simulate.FRAME_COLUMNS``), one row per recorded period:
 
 - ``target_*_m`` is the *reference* handed to the controller (``reference_m``), as in
   ``frames.csv``, and ``tip_error_m = |tip − reference|``;
@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from workstation.headless.simulate import COLUMNS
-from workstation.kinematics.coupled import CoupledRobot
+from workstation.core.state import FRAME_COLUMNS
+from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake import load_default
 from workstation.recording.reader import Recording, read_recording
 
@@ -48,8 +48,8 @@ def phase_of(state: dict[str, Any]) -> str:
 
 def frames_columns(rec: Recording, progress: Callable[[int, int], None] | None = None) -> dict[str, list[Any]]:
     """The ``frames.csv`` columns of a recording (lists, one entry per state)."""
-    robot = CoupledRobot(load_default())
-    cols: dict[str, list[Any]] = {c: [] for c in COLUMNS}
+    robot = RobotModel(load_default())
+    cols: dict[str, list[Any]] = {c: [] for c in FRAME_COLUMNS}
     n = len(rec.states)
     for i, s in enumerate(rec.states):
         q = np.asarray(s["q"], dtype=float)
@@ -68,7 +68,7 @@ def frames_columns(rec: Recording, progress: Callable[[int, int], None] | None =
             s["status"],
             phase_of(s),
         )
-        for c, v in zip(COLUMNS, row, strict=True):
+        for c, v in zip(FRAME_COLUMNS, row, strict=True):
             cols[c].append(v)
         if progress is not None and (i % 2000 == 0 or i == n - 1):
             progress(i + 1, n)
@@ -86,12 +86,12 @@ def write_csv(cols: dict[str, list[Any]], out: str | Path) -> int:
     """Write the columns as ``frames.csv`` does; returns the number of rows."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    n = len(cols[COLUMNS[0]])
+    n = len(cols[FRAME_COLUMNS[0]])
     with out.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(COLUMNS)
+        w.writerow(FRAME_COLUMNS)
         for i in range(n):
-            w.writerow([_fmt(cols[c][i]) for c in COLUMNS])
+            w.writerow([_fmt(cols[c][i]) for c in FRAME_COLUMNS])
     return n
 
 

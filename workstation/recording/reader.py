@@ -17,8 +17,8 @@ import numpy as np
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
+from workstation.core.state import Snapshot
 from workstation.recording import channels as ch
-from workstation.service.control_service import Snapshot
 
 _ARRAY_FIELDS = ("q", "tip_m", "model_tip_m", "target_m", "reference_m", "rcm_m", "entry_axis")
 

@@ -31,7 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from workstation.headless.simulate import COLUMNS, Summary, summarize
+from workstation.core.state import FRAME_COLUMNS
+from workstation.recording.summary import Summary, SummaryError, summarize
 
 #: Figure resolution [dpi].
 DPI = 110
@@ -63,11 +64,11 @@ def read_frames_csv(path: Path) -> dict[str, np.ndarray]:
     """``frames.csv`` as columns (numbers as float arrays, ``status``/``phase`` as object arrays)."""
     with path.open(newline="") as f:
         rows = list(csv.reader(f))
-    if not rows or tuple(rows[0]) != COLUMNS:
-        raise ReportError(f"{path}: not a frames.csv (expected the columns {', '.join(COLUMNS)})")
+    if not rows or tuple(rows[0]) != FRAME_COLUMNS:
+        raise ReportError(f"{path}: not a frames.csv (expected the columns {', '.join(FRAME_COLUMNS)})")
     body = rows[1:]
     out: dict[str, np.ndarray] = {}
-    for j, c in enumerate(COLUMNS):
+    for j, c in enumerate(FRAME_COLUMNS):
         vals = [r[j] for r in body]
         out[c] = np.asarray(vals, dtype=object) if c in ("status", "phase") else np.asarray(vals, dtype=float)
     return out
@@ -263,7 +264,10 @@ def write_report(run: str | Path, out: str | Path, progress: Callable[[str], Non
         raise ReportError(f"{run}: fewer than two frames")
     used, selection = _selection(data)
     say(f"summary of {len(data['t_s'])} frames ({selection})")
-    summary = summarize(info, eps, used)  # type: ignore[arg-type]
+    try:
+        summary = summarize(info, eps, used)
+    except SummaryError as exc:
+        raise ReportError(f"{run}: {exc}") from None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     say("figures: paths, errors, motion")

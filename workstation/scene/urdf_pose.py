@@ -14,9 +14,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-FloatArray = NDArray[np.float64]
+from workstation.core.types import FloatArray
 
 
 def wxyz_from_matrix(R: FloatArray) -> FloatArray:

@@ -26,7 +26,6 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,17 +35,16 @@ import viser.uplot
 from numpy.typing import NDArray
 from viser.extras import ViserUrdf
 
-from workstation.headless.scenario import load_scenario
+from workstation.core import anatomy as anat
+from workstation.core.anatomy import LesionPath
+from workstation.core.state import Snapshot
+from workstation.core.types import FloatArray
 from workstation.kinematics import urdf_model
 from workstation.kinematics.snake_physics import SnakePlant
-from workstation.scene import anatomy as anat
+from workstation.scene import meshes
 from workstation.scene.urdf_pose import UrdfPoser, wxyz_from_matrix
-from workstation.service.control_service import ServiceError, Snapshot
+from workstation.service.control_service import ServiceError
 from workstation.service.loop_process import Service
-
-FloatArray = NDArray[np.float64]
-
-SEED_SCENARIO = Path(__file__).resolve().parents[2] / "assets" / "scenarios" / "seed_lesion.json"
 
 #: Tube cross-section vertices of the snake mesh.
 TUBE_SIDES = 12
@@ -120,6 +118,13 @@ def _wxyz_from_z(axis: FloatArray) -> FloatArray:
     return np.asarray(vtf.SO3.from_matrix(np.column_stack([x, y, a])).wxyz, dtype=float)
 
 
+def _hole_name(anatomy: anat.Anatomy, point_m: tuple[float, float, float]) -> str:
+    """The name of the screw hole centered nearest to ``point_m``."""
+    holes = anatomy.holes()
+    d = [float(np.linalg.norm(np.asarray(h.point_m) - np.asarray(point_m))) for h in holes]
+    return holes[int(np.argmin(d))].name
+
+
 def client_name(client_id: int) -> str:
     """The service's id for a browser client."""
     return f"client {client_id}"
@@ -154,10 +159,16 @@ class SceneViewer:
         scene_hz: scene update rate (≤ 60 Hz).
         recordings: a ``workstation.recording.manager.RecordingManager`` for the GUI's record /
             stop controls (None: no controls).
+        lesion_path: the planned lesion path the panel runs and the scene shows (None: none).
     """
 
     def __init__(
-        self, server: viser.ViserServer, service: Service, scene_hz: float = SCENE_HZ, recordings: Any = None
+        self,
+        server: viser.ViserServer,
+        service: Service,
+        scene_hz: float = SCENE_HZ,
+        recordings: Any = None,
+        lesion_path: LesionPath | None = None,
     ) -> None:
         self.server = server
         self.recordings = recordings
@@ -165,7 +176,7 @@ class SceneViewer:
         self.scene_hz = min(60.0, max(1.0, scene_hz))
         self.anatomy = service.anatomy
         self.plant = SnakePlant()  # own instance: the plant's warm start is not shared with the loop
-        self.scenario = load_scenario(SEED_SCENARIO)
+        self.lesion_path = lesion_path
         self.frames_sent = 0
         #: The scene thread's last frames: (wall s at wake-up, wake-up lateness s, frame work s).
         self.frame_log: deque[tuple[float, float, float]] = deque(maxlen=8192)
@@ -186,7 +197,7 @@ class SceneViewer:
     # ---------------------------------------------------------------- scene -------------------
     def _build_scene(self) -> None:
         sc = self.server.scene
-        tool = self.service.robot.tool
+        tool = self.service.model.tool
         sc.set_up_direction("+z")
         cam = self.server.initial_camera
         cup = np.asarray(self.anatomy.cup_center_m)
@@ -222,9 +233,9 @@ class SceneViewer:
         verts, faces = tube_mesh(self.plant.backbone(0.0), r_tube)
         self.snake = sc.add_mesh_simple("/tool/snakebase/snake", verts, faces, color=(230, 200, 60))
 
-        cup_mesh = anat.cup_mesh(self.anatomy)
+        cup_mesh = meshes.cup_mesh(self.anatomy)
         sc.add_mesh_simple("/anatomy/cup", cup_mesh.vertices, cup_mesh.faces, color=(185, 185, 195), side="double")
-        les = anat.lesion_mesh(self.anatomy)
+        les = meshes.lesion_mesh(self.anatomy)
         self.lesion = sc.add_mesh_simple(
             "/anatomy/lesion", les.vertices, les.faces, color=(220, 90, 90), opacity=0.35, side="double"
         )
@@ -248,7 +259,8 @@ class SceneViewer:
         )
         self._gizmo_pos = np.array(snap.target_m)
         self.gizmo.on_update(self._on_gizmo)
-        self._show_path(self.scenario.path_array(), self.scenario.closed)
+        if self.lesion_path is not None:
+            self._show_path(self.lesion_path.points_m, self.lesion_path.closed)
         self.trace = sc.add_line_segments(
             "/trace", np.zeros((1, 2, 3)) + snap.tip_m, colors=(40, 120, 255), thickness=2.0, thickness_units="screen"
         )
@@ -263,12 +275,12 @@ class SceneViewer:
     def _update_scene(self, snap: Snapshot) -> None:
         q = np.asarray(snap.q)
         self.poser.update(urdf_model.dh_to_urdf_cfg(q[:6]))
-        T = self.service.robot.T_world_snakebase(q)
-        p_flange = T[:3, 3] - self.service.robot.tool.flange_to_snakebase_m * T[:3, 2]
+        T = self.service.model.T_world_snakebase(q)
+        p_flange = T[:3, 3] - self.service.model.tool.flange_to_snakebase_m * T[:3, 2]
         self.tool_frame.wxyz = wxyz_from_matrix(T[:3, :3])
         self.tool_frame.position = p_flange
         if abs(snap.cable_m - self._q_sdm_shown) > SNAKE_REMESH_M:
-            verts, _ = tube_mesh(self.plant.backbone(snap.cable_m), self.service.robot.tool.outer_diameter_m / 2)
+            verts, _ = tube_mesh(self.plant.backbone(snap.cable_m), self.service.model.tool.outer_diameter_m / 2)
             self.snake.vertices = verts.astype(np.float32)
             self._q_sdm_shown = snap.cable_m
         if snap.hole_index != self._hole_shown or snap.eps_m != self._eps_shown:
@@ -497,14 +509,17 @@ class SceneViewer:
         @run.on_click
         def _(_: Any) -> None:
             snap = svc.snapshot()
-            entry = np.asarray(self.scenario.entry.point_m)
-            if float(np.linalg.norm(np.asarray(snap.rcm_m) - entry)) > 1e-4:
+            plan = self.lesion_path
+            if plan is None:
+                client.add_notification("No lesion path", "No lesion path is planned.", color="red")
+                return
+            if float(np.linalg.norm(np.asarray(snap.rcm_m) - np.asarray(plan.entry_point_m))) > 1e-4:
+                hole = _hole_name(self.anatomy, plan.entry_point_m)
                 client.add_notification(
-                    "Wrong entry", "The lesion path is planned through hole_1; re-dock there.", color="red"
+                    "Wrong entry", f"The lesion path is planned through {hole}; re-dock there.", color="red"
                 )
                 return
-            path = self.scenario.path_array()
-            speed, closed = self.scenario.speed_m_s, self.scenario.closed
+            path, speed, closed = plan.points_m, plan.speed_m_s, plan.closed
             ids: list[int] = []
             posted = self._post(client, lambda c: ids.append(svc.run_path(c, path, speed, closed)))
             if posted and self.recordings is not None:

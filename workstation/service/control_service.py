@@ -3,7 +3,7 @@
 Per period ``k`` (nominal period ``T = 1 / rate_hz``):
 
 1. apply pending requests posted by other threads (e-stop, enable, new entry, new settings);
-2. ``read()`` the robot (``hardware.robot.Robot``: arm + cable drivers): ``q``, the tip, and
+2. ``read()`` the robot (``hardware.RobotIO``: arm + cable drivers): ``q``, the tip, and
    whether both links are usable — if not while enabled, motion is disabled at once, the drivers
    are told to hold, and ``Snapshot.fault`` says why (enable is refused until it clears);
 3. move the reference ``p_ref`` toward the goal by at most ``v_max · T`` (the tip speed limit):
@@ -25,28 +25,26 @@ once per period to copy them. Commands that move the robot need the control leas
 from __future__ import annotations
 
 import math
-import os
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from enum import StrEnum
 from functools import lru_cache
 
 import numpy as np
-from numpy.typing import NDArray
 
 from workstation.control.controller import Controller, ControllerSettings
 from workstation.control.docking import dock
 from workstation.control.trajectory import Polyline
-from workstation.hardware.robot import Robot
+from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy
+from workstation.core.realtime import try_fifo
+from workstation.core.state import Mode, Snapshot, read_only
+from workstation.core.types import FloatArray
+from workstation.hardware.robot_io import RobotIO
 from workstation.hardware.sim import SimArm, SimCable
-from workstation.kinematics.coupled import CoupledRobot
+from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake import load_default
-from workstation.scene.anatomy import DEFAULT_ANATOMY, Anatomy
-
-FloatArray = NDArray[np.float64]
 
 #: Default straight shaft beyond the screw hole at docking [m] (the seed scenario's 4 cm).
 DEFAULT_INSERTION_M = 0.04
@@ -58,104 +56,6 @@ class ServiceError(RuntimeError):
 
 class NotHolderError(ServiceError):
     """The caller does not hold the control lease."""
-
-
-class Mode(StrEnum):
-    """What the loop is doing."""
-
-    DISABLED = "disabled"  # motion not enabled: nothing is commanded
-    IDLE = "idle"  # enabled, reference at the goal
-    TRACKING = "tracking"  # enabled, reference moving toward a posted target
-    PATH = "path"  # enabled, running a path
-    HOLD = "hold"  # enabled, the last solve failed: holding still
-    ESTOP = "estop"  # e-stop latched
-    FAULT = "fault"  # a link or the robot forbids motion (see ``Snapshot.fault``)
-
-
-def _ro(a: FloatArray | Sequence[float]) -> FloatArray:
-    out = np.array(a, dtype=float)
-    out.flags.writeable = False
-    return out
-
-
-@dataclass(frozen=True, slots=True)
-class Snapshot:
-    """Immutable state of the service after one period (world frame, SI units).
-
-    Attributes:
-        seq: period counter (0 = before the first period).
-        t_s: time since the loop started [s].
-        q: configuration, 6 joints [rad] + cable [m]. Shape (7,).
-        tip_m: tip of the physical snake [m], shape (3,): the plant model at the measured ``q``
-            (in simulation the plant itself; on hardware an estimate — there is no tip sensor).
-        model_tip_m: tip of the fitted model at ``q`` [m]. Shape (3,).
-        target_m: the goal the reference is moving toward (posted target or path point) [m].
-        reference_m: the rate-limited reference handed to the controller [m]. Shape (3,).
-        tip_error_m: ``|tip_m − reference_m|`` [m].
-        rcm_m: the RCM point (center of the current screw hole) [m]. Shape (3,).
-        entry_axis: the hole's unit axis into the body. Shape (3,).
-        rcm_distance_m: distance of the shaft axis from ``rcm_m`` [m].
-        eps_m: the RCM tolerance ε [m].
-        cable_m: cable displacement ``q_sdm`` [m].
-        status: solver status of the last step ("solved", ..., or "none" when not stepping).
-        message: why the last step held (empty when it did not).
-        solve_us: QP time of the last step [µs].
-        step_us: wall time of the last controller step [µs].
-        period_s: the last measured loop period [s].
-        period_mean_s: mean period over the last second [s].
-        period_max_s: largest period over the last second [s].
-        rate_hz: nominal loop rate [Hz].
-        mode: ``Mode`` value.
-        enabled: motion enabled by the operator.
-        estop: e-stop latched.
-        holder: id of the client holding control, or None.
-        hole_index: index of the screw hole the tool is docked in (``Anatomy.holes()``).
-        path_progress: fraction of the running path done (0..1; 0 when none).
-        tip_speed_m_s: the tip speed limit in force [m/s].
-        held_steps: failed (held) steps since start.
-        path_id: id of the running path (``run_path``'s return value), 0 when none runs.
-        arm_link: the arm driver's link state (``hardware.base.LinkState`` value).
-        cable_link: the cable driver's link state.
-        fault: why motion cannot run (a link fault, a protective stop, ...); "" when none.
-        wall_s: wall-clock time (``time.time()``, Unix epoch) at the start of the period [s].
-        hardware: the robot is real (network drivers), not simulated.
-    """
-
-    seq: int
-    t_s: float
-    q: FloatArray
-    tip_m: FloatArray
-    model_tip_m: FloatArray
-    target_m: FloatArray
-    reference_m: FloatArray
-    tip_error_m: float
-    rcm_m: FloatArray
-    entry_axis: FloatArray
-    rcm_distance_m: float
-    eps_m: float
-    cable_m: float
-    status: str
-    message: str
-    solve_us: float
-    step_us: float
-    period_s: float
-    period_mean_s: float
-    period_max_s: float
-    rate_hz: float
-    mode: str
-    enabled: bool
-    estop: bool
-    holder: str | None
-    hole_index: int
-    path_progress: float
-    tip_speed_m_s: float
-    held_steps: int
-    path_id: int = 0
-    arm_link: str = "sim"
-    cable_link: str = "sim"
-    fault: str = ""
-    wall_s: float = 0.0
-    hardware: bool = False
 
 
 #: Snapshots kept for ``snapshots_since`` (8 s at 500 Hz).
@@ -171,7 +71,7 @@ def checked_rate(rate_hz: float) -> float:
 
 @lru_cache(maxsize=16)
 def _dock_cached(hole_index: int, insertion_m: float, anatomy: Anatomy) -> tuple[float, ...]:
-    robot = CoupledRobot(load_default())
+    robot = RobotModel(load_default())
     h = anatomy.holes()[hole_index]
     return tuple(dock(robot, np.asarray(h.point_m), np.asarray(h.axis), insertion_m).q.tolist())
 
@@ -206,9 +106,9 @@ class ControlService:
         record_periods: keep every measured period (for the jitter benchmark).
         q0: start configuration, shape (7,) (default: docked into ``hole_index``; docking takes
             seconds, so callers that already know it pass it). Simulation only.
-        driver: the robot (connected); default: simulated arm + cable at ``q0``. With a hardware
-            robot the start configuration is what it measures, and re-docking is refused (it
-            would move the tool out of the bone).
+        robot_io: the arm and cable drivers (connected); default: simulated arm + cable at
+            ``q0``. With a hardware robot the start configuration is what it measures, and
+            re-docking is refused (it would move the tool out of the bone).
     """
 
     def __init__(
@@ -221,7 +121,7 @@ class ControlService:
         spin_s: float = 0.0003,
         record_periods: bool = False,
         q0: Sequence[float] | None = None,
-        driver: Robot | None = None,
+        robot_io: RobotIO | None = None,
     ) -> None:
         self.rate_hz = checked_rate(rate_hz)
         self.period_s = 1.0 / self.rate_hz
@@ -229,30 +129,30 @@ class ControlService:
         self.holes = anatomy.holes()
         self.insertion_m = insertion_m
         self.spin_s = spin_s
-        self.robot = CoupledRobot(load_default())
+        self.model = RobotModel(load_default())
         idx = anatomy.lesion_hole if hole_index is None else hole_index
         self._check_hole(idx)
         self._hole_index = idx
         hole = self.holes[idx]
         self._settings = settings or ControllerSettings()
-        self.controller = Controller(self.robot, hole.point_m, hole.axis, self._settings)
-        if driver is not None:
-            q0 = driver.read().q.tolist()
+        self.controller = Controller(self.model, hole.point_m, hole.axis, self._settings)
+        if robot_io is not None:
+            q0 = robot_io.read().q.tolist()
         start_q = docked_q(idx, insertion_m, anatomy) if q0 is None else np.asarray(q0, dtype=float)
-        if q0 is not None and driver is None:
+        if q0 is not None and robot_io is None:
             if start_q.shape != (7,) or not np.all(np.isfinite(start_q)):
                 raise ServiceError(f"q0 must be 7 finite numbers, got {q0}")
-            d = self.robot.rcm_distance(start_q, np.asarray(hole.point_m))
+            d = self.model.rcm_distance(start_q, np.asarray(hole.point_m))
             if d > self._settings.eps_m:
                 raise ServiceError(
                     f"q0 is not docked in {hole.name}: its shaft passes {d * 1e3:.2f} mm from the hole's center "
                     f"(ε = {self._settings.eps_m * 1e3:.2f} mm)"
                 )
-        if driver is None:
-            driver = Robot(SimArm(start_q[:6]), SimCable(float(start_q[6])), self.robot)
-            driver.connect()
-        self.driver = driver
-        self.hardware = driver.kind != "sim"
+        if robot_io is None:
+            robot_io = RobotIO(SimArm(start_q[:6]), SimCable(float(start_q[6])), self.model)
+            robot_io.connect()
+        self.robot_io = robot_io
+        self.hardware = robot_io.kind != "sim"
         self._q_cmd: FloatArray | None = None  # last commanded configuration (loop-owned)
         self._was_enabled = False
         self._fault = ""
@@ -270,8 +170,8 @@ class ControlService:
         self._path_seq = 0
         self._path_ended: dict[int, tuple[str, float]] = {}
         # Loop-owned state.
-        st = self.driver.read()
-        model_tip = self.robot.evaluate(np.array(st.q)).p_tip
+        st = self.robot_io.read()
+        model_tip = self.model.evaluate(np.array(st.q)).p_tip
         self._ref = np.array(model_tip)
         self._seq = 0
         self._held = 0
@@ -372,12 +272,12 @@ class ControlService:
             self._require(client_id)
             if self._estop:
                 raise ServiceError("e-stop is latched: reset it first")
-        why = self.driver.motion_refusal(self._q_cmd)
+        why = self.robot_io.motion_refusal(self._q_cmd)
         if why:
             raise ServiceError(f"cannot enable motion: {why}; reset once it is cleared")
-        q = self.driver.read().q
+        q = self.robot_io.read().q
         hole = self.holes[self._hole_index]
-        d = self.robot.rcm_distance(np.asarray(q), np.asarray(hole.point_m))
+        d = self.model.rcm_distance(np.asarray(q), np.asarray(hole.point_m))
         if d > self._settings.eps_m:
             raise ServiceError(
                 f"cannot enable motion: the shaft passes {d * 1e3:.2f} mm from {hole.name}'s center "
@@ -412,8 +312,8 @@ class ControlService:
         with self._lock:
             self._require(client_id)
             self._estop = False
-        if self.driver.read().fault:
-            self.driver.reset()
+        if self.robot_io.read().fault:
+            self.robot_io.reset()
 
     def set_target(self, client_id: str, target_m: Sequence[float] | FloatArray) -> None:
         """Post a tip target [m] (world); stops a running path. The reference moves toward it."""
@@ -500,7 +400,7 @@ class ControlService:
         except (ValueError, TypeError) as exc:
             raise ServiceError(str(exc)) from None
         hole = self.holes[self._pending_entry[0] if self._pending_entry else self._hole_index]
-        ctrl = Controller(self.robot, hole.point_m, hole.axis, new)
+        ctrl = Controller(self.model, hole.point_m, hole.axis, new)
         with self._lock:
             self._settings = new
             self._pending_controller = ctrl
@@ -546,12 +446,12 @@ class ControlService:
             hole = self.holes[idx]
             self._hole_index = idx
             self.controller.set_entry(hole.point_m, hole.axis)
-            self.driver.place(q_dock)
+            self.robot_io.place(q_dock)
             self._q_cmd = None
         if new_ctrl is not None:
             self.controller = new_ctrl
             self.controller.set_entry(self.holes[self._hole_index].point_m, self.holes[self._hole_index].axis)
-        st = self.driver.read()
+        st = self.robot_io.read()
         q = np.array(st.q)
         if st.fault and enabled:  # a link or the robot forbids motion: stop commanding at once
             with self._lock:
@@ -561,14 +461,14 @@ class ControlService:
             enabled = False
         self._fault = st.fault
         if self._was_enabled and not enabled:
-            self.driver.hold()  # the arm's servo stops where it is, the cable halts
+            self.robot_io.hold()  # the arm's servo stops where it is, the cable halts
             self._q_cmd = None
         self._was_enabled = enabled
         res = None
         target = self._ref.copy()
         if not enabled:
             mode = Mode.ESTOP if estop else (Mode.FAULT if st.fault else Mode.DISABLED)
-            self._ref = self.robot.evaluate(q).p_tip.copy()
+            self._ref = self.model.evaluate(q).p_tip.copy()
             target = self._ref.copy() if goal is None else goal
         else:
             ref_next, target, path_state, path_done = self._advance_reference(goal, path, vmax, dt)
@@ -578,9 +478,9 @@ class ControlService:
                 self._ref = ref_next
                 if path is not None:
                     path.s_m, path.reached_start = path_state
-                self.driver.command(res.q_next)
+                self.robot_io.command(res.q_next)
                 self._q_cmd = np.array(res.q_next)
-                st = self.driver.read()
+                st = self.robot_io.read()
                 q = np.array(st.q)
                 if path_done:
                     with self._lock:
@@ -591,10 +491,10 @@ class ControlService:
                 self._held += 1
                 mode = Mode.HOLD
                 if self._q_cmd is not None:  # hold still: the same target again, never a jump
-                    self.driver.command(self._q_cmd)
+                    self.robot_io.command(self._q_cmd)
             if mode is Mode.TRACKING and goal is not None and float(np.linalg.norm(goal - self._ref)) < 1e-12:
                 mode = Mode.IDLE
-        model_tip = self.robot.evaluate(q).p_tip
+        model_tip = self.model.evaluate(q).p_tip
         status = "none" if res is None else res.status.value
         self._links = (st.arm.link.value, st.cable.link.value)
         snap = self._make_snapshot(
@@ -660,15 +560,15 @@ class ControlService:
         return Snapshot(
             seq=seq,
             t_s=(time.perf_counter() if now is None else now) - self._t_start,
-            q=_ro(q),
-            tip_m=_ro(tip),
-            model_tip_m=_ro(model_tip),
-            target_m=_ro(ref if target is None else target),
-            reference_m=_ro(ref),
+            q=read_only(q),
+            tip_m=read_only(tip),
+            model_tip_m=read_only(model_tip),
+            target_m=read_only(ref if target is None else target),
+            reference_m=read_only(ref),
             tip_error_m=float(np.linalg.norm(np.asarray(tip) - ref)),
-            rcm_m=_ro(hole.point_m),
-            entry_axis=_ro(hole.axis),
-            rcm_distance_m=self.robot.rcm_distance(np.asarray(q), np.asarray(hole.point_m)),
+            rcm_m=read_only(hole.point_m),
+            entry_axis=read_only(hole.axis),
+            rcm_distance_m=self.model.rcm_distance(np.asarray(q), np.asarray(hole.point_m)),
             eps_m=self.controller.settings.eps_m,
             cable_m=float(q[6]),
             status=status,
@@ -708,7 +608,7 @@ class ControlService:
         started = threading.Event()
 
         def run() -> None:
-            self.scheduling = _try_fifo(fifo_priority)
+            self.scheduling = try_fifo(fifo_priority)
             started.set()
             self._run()
 
@@ -748,17 +648,6 @@ class ControlService:
                 time.sleep(rest)
             while time.perf_counter() < deadline:
                 pass
-
-
-def _try_fifo(priority: int | None) -> str:
-    """Ask for SCHED_FIFO for the calling thread; returns how it is scheduled."""
-    if priority is None:
-        return "normal"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as exc:
-        return f"normal (SCHED_FIFO refused: {exc})"
-    return f"SCHED_FIFO {priority}"
 
 
 def _toward(p: FloatArray, goal: FloatArray, max_step_m: float) -> FloatArray:

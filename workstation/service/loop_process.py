@@ -37,26 +37,24 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from workstation.control.controller import ControllerSettings
+from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy
+from workstation.core.realtime import IdlePoller, check_cpu, default_loop_cpu, pin_to_cpu, set_normal, try_fifo
+from workstation.core.state import Snapshot
+from workstation.core.types import FloatArray
 from workstation.hardware.config import HardwareConfig
-from workstation.hardware.robot import Robot
-from workstation.kinematics.coupled import CoupledRobot
+from workstation.hardware.robot_io import RobotIO
+from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake import load_default
-from workstation.scene.anatomy import DEFAULT_ANATOMY, Anatomy
 from workstation.service.control_service import (
     DEFAULT_INSERTION_M,
     ControlService,
     NotHolderError,
     ServiceError,
-    Snapshot,
     checked_rate,
 )
-from workstation.service.loop_cpu import IdlePoller, check_cpu, default_loop_cpu, pin_to_cpu
 from workstation.service.snapshot_ring import RING_LEN, SnapshotRing, buffer_bytes
-
-FloatArray = NDArray[np.float64]
 
 #: Requests the child serves (the service's public methods that post to the loop).
 REQUESTS = frozenset(
@@ -124,7 +122,7 @@ class ControlProcess:
         self.anatomy = anatomy
         self.holes = anatomy.holes()
         self.insertion_m = insertion_m
-        self.robot = CoupledRobot(load_default())
+        self.model = RobotModel(load_default())
         self._settings = settings or ControllerSettings()
         self._params: dict[str, Any] = {
             "rate_hz": rate_hz,
@@ -368,7 +366,7 @@ def _child_main(
         if loop_cpu is not None:
             pin_to_cpu(loop_cpu, whole_process=True)  # the threads imports started, and all later ones
         if hardware is not None:
-            params = {**params, "q0": None, "driver": _hardware_robot(hardware)}
+            params = {**params, "q0": None, "robot_io": _hardware_robot(hardware)}
         svc = ControlService(**params)
         if idle_poll and loop_cpu is not None:
             poller = IdlePoller(loop_cpu)  # from this (main) thread: the poller dies with it
@@ -402,7 +400,7 @@ def _child_main(
     # just below the loop's priority, except for the heavy requests (``_HEAVY``).
     request_fifo = fifo_priority is not None and svc.scheduling.startswith("SCHED_FIFO")
     if request_fifo:
-        _set_fifo(max(1, (fifo_priority or 2) - 1))
+        try_fifo(max(1, (fifo_priority or 2) - 1))
     where = "" if loop_cpu is None else f", CPU {loop_cpu}" + (", idle-poll" if poller is not None else "")
     conn.send(("ready", svc.scheduling + where))
     try:
@@ -417,9 +415,9 @@ def _child_main(
                 conn.send(("ok", None, svc.holder))
                 break
             if request_fifo and name in _HEAVY:
-                _set_fifo(None)
+                set_normal()
                 conn.send(_serve(svc, ring, name, args))
-                _set_fifo(max(1, (fifo_priority or 2) - 1))
+                try_fifo(max(1, (fifo_priority or 2) - 1))
             else:
                 conn.send(_serve(svc, ring, name, args))
     except (OSError, EOFError):
@@ -432,20 +430,20 @@ def _child_main(
         while svc.snapshot().seq == seq and time.monotonic() < deadline and svc.running:
             time.sleep(svc.period_s)
         svc.stop()
-        svc.driver.close()  # hold, then release the links (servoStop + stopScript; the drive halts)
+        svc.robot_io.close()  # hold, then release the links (servoStop + stopScript; the drive halts)
         if poller is not None:
             poller.stop()
 
 
-def _hardware_robot(cfg: HardwareConfig) -> Robot:
+def _hardware_robot(cfg: HardwareConfig) -> RobotIO:
     """The UR5 over ur_rtde and the cable over CANopen, connected (a failed link shows as FAULT)."""
     from workstation.hardware.cable_canopen import CanopenCable
     from workstation.hardware.ur_arm import UrRtdeArm
 
-    robot = Robot(
+    robot = RobotIO(
         UrRtdeArm(cfg.arm),
         CanopenCable(cfg.cable),
-        CoupledRobot(load_default()),
+        RobotModel(load_default()),
         q_tolerance_rad=cfg.arm.q_tolerance_rad,
         kind="hardware",
     )
@@ -457,15 +455,6 @@ def _hardware_robot(cfg: HardwareConfig) -> Robot:
 #: reconnecting a lost link on reset): served at
 #: normal priority so they cannot starve other programs.
 _HEAVY = frozenset({"redock", "update_settings", "reset_estop"})
-
-
-def _set_fifo(priority: int | None) -> None:
-    """SCHED_FIFO at ``priority`` for the calling thread, or back to normal scheduling (None)."""
-    with contextlib.suppress(OSError):
-        if priority is None:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        else:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
 def _serve(svc: ControlService, ring: SnapshotRing, name: str, args: tuple[Any, ...]) -> tuple[Any, ...]:

@@ -16,11 +16,9 @@ from __future__ import annotations
 from typing import NamedTuple, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from workstation.core.types import FloatArray
 from workstation.kinematics.coupled import ClosestPoint, CoupledState
-
-FloatArray = NDArray[np.float64]
 
 
 class StepContext(NamedTuple):

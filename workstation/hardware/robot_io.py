@@ -17,8 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workstation.hardware.base import ArmDriver, ArmState, CableDriver, CableState, FloatArray, LinkState
-from workstation.kinematics.coupled import CoupledRobot
+from workstation.core.types import FloatArray
+from workstation.hardware.base import ArmDriver, ArmState, CableDriver, CableState, LinkState
+from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake_physics import SnakePlant
 
 _USABLE = (LinkState.READY, LinkState.MOVING)
@@ -64,7 +65,7 @@ def link_fault(arm: ArmState, cable: CableState) -> str:
     return "; ".join(reasons)
 
 
-class Robot:
+class RobotIO:
     """Arm + cable drivers behind one ``read`` / ``command``.
 
     Args:
@@ -80,7 +81,7 @@ class Robot:
         self,
         arm: ArmDriver,
         cable: CableDriver,
-        kinematics: CoupledRobot,
+        kinematics: RobotModel,
         plant: SnakePlant | None = None,
         q_tolerance_rad: float = 0.01,
         kind: str = "sim",

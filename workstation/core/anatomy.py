@@ -20,10 +20,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import trimesh
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from workstation.core.types import FloatArray
 
 
 def _rot_x(a: float) -> FloatArray:
@@ -158,65 +156,24 @@ class Anatomy:
 DEFAULT_ANATOMY = Anatomy()
 
 
-# -- meshes (trimesh) and picking ----------------------------------------------------------------
-def cup_mesh(anatomy: Anatomy = DEFAULT_ANATOMY, step_deg: float = 1.5) -> trimesh.Trimesh:
-    """The cup as a hemispherical shell with the screw holes cut, in the world frame [m].
+@dataclass(frozen=True)
+class LesionPath:
+    """A planned tip path on the lesion, through one screw hole (world frame, SI units).
 
-    Built on a latitude/longitude grid in the cup frame (latitude 0 = the rim, 90° = the pole):
-    an outer surface of radius ``R_o = D/2``, an inner one of ``R_o − t`` and the rim band
-    between them. A grid cell is left out when its center direction lies within the hole's
-    angular radius ``asin(r_hole / R_mid)`` of a hole axis, so each hole is an 8 mm opening
-    (edges resolved to ``step_deg``).
+    Attributes:
+        entry_point_m: center of the screw hole the path is planned through [m].
+        points_m: waypoints [m]. Shape (N, 3).
+        speed_m_s: tip speed along the path [m/s].
+        closed: the path returns from the last waypoint to the first.
     """
-    r_out = anatomy.cup_outer_diameter_m / 2
-    r_in = r_out - anatomy.cup_thickness_m
-    r_mid = 0.5 * (r_out + r_in)
-    n_lat = max(2, int(round(90.0 / step_deg)))
-    n_lon = max(8, int(round(360.0 / step_deg)))
-    lat = np.radians(np.linspace(0.0, 90.0, n_lat + 1))
-    lon = np.radians(np.linspace(0.0, 360.0, n_lon, endpoint=False))
-    LA, LO = np.meshgrid(lat, lon, indexing="ij")  # (n_lat+1, n_lon)
-    dirs = np.stack([np.cos(LA) * np.cos(LO), np.cos(LA) * np.sin(LO), np.sin(LA)], axis=-1)
-    n_grid = dirs.shape[0] * dirs.shape[1]
-    verts_cup = np.concatenate([r_out * dirs.reshape(-1, 3), r_in * dirs.reshape(-1, 3)])
 
-    def vid(i: int, j: int, inner: bool) -> int:
-        return (n_grid if inner else 0) + i * n_lon + (j % n_lon)
-
-    hole_dirs = []
-    for lat_h, lon_h in anatomy.holes_deg:
-        la, lo = math.radians(lat_h), math.radians(lon_h)
-        hole_dirs.append((math.cos(la) * math.cos(lo), math.cos(la) * math.sin(lo), math.sin(la)))
-    cos_alpha = math.cos(math.asin(min(1.0, anatomy.hole_diameter_m / 2 / r_mid)))
-    H = np.array(hole_dirs)
-    faces: list[tuple[int, int, int]] = []
-    for i in range(n_lat):
-        for j in range(n_lon):
-            la_c, lo_c = 0.5 * (lat[i] + lat[i + 1]), lon[j] + 0.5 * (lon[1] - lon[0])
-            d = np.array([math.cos(la_c) * math.cos(lo_c), math.cos(la_c) * math.sin(lo_c), math.sin(la_c)])
-            if H.size and float(np.max(H @ d)) > cos_alpha:
-                continue
-            a, b, c, e = vid(i, j, False), vid(i, j + 1, False), vid(i + 1, j + 1, False), vid(i + 1, j, False)
-            faces += [(a, b, c), (a, c, e)]  # outer: normals outward
-            a, b, c, e = vid(i, j, True), vid(i, j + 1, True), vid(i + 1, j + 1, True), vid(i + 1, j, True)
-            faces += [(a, c, b), (a, e, c)]  # inner: normals toward the center
-    for j in range(n_lon):  # the rim band at latitude 0
-        a, b, c, e = vid(0, j, False), vid(0, j + 1, False), vid(0, j + 1, True), vid(0, j, True)
-        faces += [(a, c, b), (a, e, c)]
-    verts_world = verts_cup @ anatomy.R_world_cup.T + np.asarray(anatomy.cup_center_m)
-    mesh = trimesh.Trimesh(vertices=verts_world, faces=np.array(faces), process=False)
-    mesh.remove_unreferenced_vertices()
-    return mesh
+    entry_point_m: tuple[float, float, float]
+    points_m: FloatArray
+    speed_m_s: float
+    closed: bool
 
 
-def lesion_mesh(anatomy: Anatomy = DEFAULT_ANATOMY, subdivisions: int = 3) -> trimesh.Trimesh:
-    """The lesion ellipsoid in the world frame [m] (an icosphere scaled by the semi-axes)."""
-    R, c = anatomy.lesion_frame()
-    sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
-    local = sphere.vertices * np.asarray(anatomy.lesion_semi_axes_m)
-    return trimesh.Trimesh(vertices=local @ R.T + c, faces=sphere.faces, process=False)
-
-
+# -- picking --------------------------------------------------------------------------------------
 def ray_hit_lesion(
     origin_m: FloatArray | tuple[float, float, float],
     direction: FloatArray | tuple[float, float, float],

@@ -5,12 +5,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from workstation.service.loop_cpu import IDLE_POLL_CHOICES
-
-REPO_ROOT = Path(__file__).resolve().parents[1]
-SEED_SCENARIO = REPO_ROOT / "assets" / "scenarios" / "seed_lesion.json"
+from workstation.core.realtime import IDLE_POLL_CHOICES
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "scenario",
         nargs="?",
-        default=str(SEED_SCENARIO),
+        default=None,
         help="scenario JSON (default: the seed lesion)",
     )
     sim.add_argument("--out", default=None, help="write frames.csv and summary.json into this folder")
@@ -98,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "serve":
-        from workstation.service.serve import main_serve
+        from workstation.app.serve import main_serve
 
         api_port = args.api_port if args.api_port > 0 else None
         return main_serve(
@@ -113,12 +109,13 @@ def _dispatch(args: argparse.Namespace) -> int:
             idle_poll=args.idle_poll,
         )
     if args.command == "simulate":
+        from workstation.headless.scenario import SEED_SCENARIO
         from workstation.headless.simulate import main_simulate
 
         if args.record and args.out is None:
             print("error: --record needs --out (the folder for frames.csv and the recordings)", file=sys.stderr)
             return 2
-        return main_simulate(args.scenario, args.out, args.allow_lag, record=args.record)
+        return main_simulate(args.scenario or str(SEED_SCENARIO), args.out, args.allow_lag, record=args.record)
     if args.command == "export":
         from workstation.recording.cli import main_export
 

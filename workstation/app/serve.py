@@ -9,23 +9,22 @@ the servers and exit 0.
 
 from __future__ import annotations
 
-import contextlib
 import gc
 import os
 import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from types import FrameType
 
 from workstation.api.server import ApiServer
+from workstation.core.realtime import other_cpus, scheduled, threads_off_cpu
 from workstation.hardware.config import ConfigError, HardwareConfig, load_hardware_config
+from workstation.headless.scenario import SEED_SCENARIO, load_scenario
 from workstation.recording.manager import RecordingManager, default_recordings_dir
 from workstation.scene.viewer import SCENE_HZ
 from workstation.service.control_service import ServiceError
-from workstation.service.loop_cpu import other_cpus, threads_off_cpu
 from workstation.service.loop_process import ControlProcess
 
 
@@ -79,32 +78,6 @@ def raise_priority(nice: int = SERVE_NICE) -> str:
 SERVER_RT_PRIORITY = 1
 
 
-@contextlib.contextmanager
-def realtime_threads(priority: int | None, report: list[str] | None = None) -> Iterator[None]:
-    """Threads started inside this block run at ``SCHED_RR priority`` (Linux threads inherit the
-    policy of the thread that starts them; so do the threads those start later); the calling
-    thread gets its own policy back on exit. ``priority`` None, or a refusal by the OS: no change.
-    Appends what happened ("SCHED_RR 1", or why not) to ``report``."""
-    before = None
-    if priority is not None:
-        try:
-            before = (os.sched_getscheduler(0), os.sched_getparam(0))
-            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
-        except (OSError, AttributeError) as exc:
-            before = None
-            if report is not None:
-                report.append(f"SCHED_RR refused: {exc}")
-        else:
-            if report is not None:
-                report.append(f"SCHED_RR {priority}")
-    try:
-        yield
-    finally:
-        if before is not None:
-            with contextlib.suppress(OSError):
-                os.sched_setscheduler(0, before[0], before[1])
-
-
 def start_workstation(
     host: str = "127.0.0.1",
     port: int = 8080,
@@ -129,7 +102,7 @@ def start_workstation(
     ``idle_poll``: pin the control process to a CPU and keep it from idling (``ControlProcess``).
     The scene, API and recording threads keep off the loop's CPU when it is pinned (``threads_off_cpu``).
     ``server_rt_priority``: run the scene, API and recording threads at this SCHED_RR priority
-    (``realtime_threads``; the control process is launched first, so it does not inherit it);
+    (``core.realtime.scheduled``; the control process is launched first, so it does not inherit it);
     ``Workstation.server_scheduling`` says what the OS allowed."""
     import viser
 
@@ -142,7 +115,7 @@ def start_workstation(
         raise ValueError("the API needs a token")
     service.launch()  # the child docks while this process opens the scene server
     sched: list[str] = []
-    with realtime_threads(server_rt_priority, sched), threads_off_cpu(service.loop_cpu):
+    with scheduled(os.SCHED_RR, server_rt_priority, sched), threads_off_cpu(service.loop_cpu):
         try:
             server = viser.ViserServer(host=host, port=port, label="SDM workstation", verbose=False)
             service.wait_ready()
@@ -151,7 +124,8 @@ def start_workstation(
             raise
         # Recording: reads the service through snapshot()/snapshots_since() only; records the scene too.
         recordings = RecordingManager(service, recordings_dir or default_recordings_dir(), scene_server=server)
-        viewer = SceneViewer(server, service, scene_hz=scene_hz, recordings=recordings)
+        lesion_path = load_scenario(SEED_SCENARIO).lesion_path()
+        viewer = SceneViewer(server, service, scene_hz=scene_hz, recordings=recordings, lesion_path=lesion_path)
         viewer.start()
         ws = Workstation(service, server, viewer, recordings=recordings, server_scheduling=", ".join(sched) or "normal")
         gc.collect()
@@ -192,7 +166,7 @@ def main_serve(
 ) -> int:
     """CLI entry: run until SIGINT/SIGTERM; exit 0 after a clean shutdown (``api_port`` None: no API)."""
     from workstation.api.auth import TokenError, load_or_create_token
-    from workstation.service.loop_cpu import check_cpu, resolve_idle_poll
+    from workstation.core.realtime import check_cpu, resolve_idle_poll
 
     t0 = time.perf_counter()
     try:

@@ -1,29 +1,13 @@
-"""The control loop's CPU: pin the loop process to one CPU and, optionally, keep that CPU awake.
+"""Real-time scheduling and CPU placement for the control loop and the workstation's threads.
 
-Why (measured on a 2-vCPU Firecracker VM, ``benchmarks/loop_jitter.py`` and kernel tracing):
-a sleeping 500 Hz loop leaves its vCPU idle between periods; the guest then halts the vCPU
-(``HLT``) and the host wakes it for the loop's timer only when its own scheduler gets round to
-it. The trace shows the timer interrupt (``hrtimer_wakeup``) arriving 3–6 ms late on an idle
-vCPU: every such period is missed, and that is most of the VM's "floor" of missed periods.
+- ``try_fifo`` / ``set_normal``: the calling thread's policy (SCHED_FIFO or back to normal);
+- ``scheduled``: a block whose calling thread, and the threads it starts, run at a policy;
+- ``pin_to_cpu``, ``threads_off_cpu``, ``other_cpus``: CPU affinity;
+- ``IdlePoller``: a SCHED_IDLE process that keeps the loop's CPU from idling, because an idle
+  vCPU in a VM wakes late for the loop's timer (``running_in_vm``, ``resolve_idle_poll``).
 
-A vCPU that never idles does not halt. ``IdlePoller`` is a tiny process pinned to the loop's
-CPU at ``SCHED_IDLE``: it only runs when nothing else on that CPU wants to, so it takes no time
-from other programs in the guest (any normal task preempts it at once, the SCHED_FIFO loop
-above all), but the CPU stays busy and the timer arrives on time. This is the user-space
-equivalent of the ``idle=poll`` kernel option recommended for real-time KVM guests. It costs
-one CPU's worth of host time (and power on bare metal, where it is not needed: a bare-metal
-CPU wakes from idle in microseconds). So ``ControlProcess`` leaves it off unless asked, and
-``workstation serve --idle-poll auto`` (the default) turns it on only inside a VM
-(``running_in_vm``).
-
-The poller dies with the process that started it (``PR_SET_PDEATHSIG``), so a killed control
-process never leaves a spinning process behind.
-
-Keep everything else off the loop's CPU (``threads_off_cpu`` for the workstation's own threads;
-``taskset`` or a cpuset for other programs, a browser on the same machine above all). With two
-software-rendered browsers free to run on it, the VM's host withheld that vCPU often enough for
-0.08–0.14 % of the periods to be missed; with the browsers on the other CPU, 0.01–0.14 %,
-median 0.03 % (``benchmarks/loop_jitter.py``, with and without ``--browsers-anywhere``).
+Linux scheduling policy and affinity are per thread and inherited by the threads a thread
+starts. Why the poller and the placement: ``docs/scheduling.md``.
 """
 
 from __future__ import annotations
@@ -51,6 +35,52 @@ while True:
     if os.getppid() != parent:
         break
 """
+
+
+def try_fifo(priority: int | None) -> str:
+    """Ask for SCHED_FIFO at ``priority`` (1..99) for the calling thread; returns how it is now
+    scheduled: ``"SCHED_FIFO 40"``, ``"normal"`` (``priority`` None) or ``"normal (SCHED_FIFO
+    refused: ...)"``."""
+    if priority is None:
+        return "normal"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return f"normal (SCHED_FIFO refused: {exc})"
+    return f"SCHED_FIFO {priority}"
+
+
+def set_normal() -> None:
+    """The calling thread back to normal (SCHED_OTHER) scheduling; no error if refused."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+@contextlib.contextmanager
+def scheduled(policy: int, priority: int | None, report: list[str] | None = None) -> Iterator[bool]:
+    """The calling thread, and the threads it starts inside the block, run at ``policy``
+    (``os.SCHED_FIFO`` / ``os.SCHED_RR``) and ``priority``; the calling thread gets its own policy
+    back on exit. Yields whether the OS granted it (``priority`` None: no change, False).
+    Appends what happened (``"SCHED_RR 1"``, or why not) to ``report``."""
+    name = {os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}.get(policy, str(policy))
+    before = None
+    if priority is not None:
+        try:
+            before = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, policy, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            before = None
+            if report is not None:
+                report.append(f"{name} refused: {exc}")
+        else:
+            if report is not None:
+                report.append(f"{name} {priority}")
+    try:
+        yield before is not None
+    finally:
+        if before is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, before[0], before[1])
 
 
 #: The choices of ``--idle-poll`` (serve and the benchmarks); see ``resolve_idle_poll``.

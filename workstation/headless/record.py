@@ -24,12 +24,12 @@ from typing import Any, cast
 
 import numpy as np
 
+from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy
+from workstation.core.state import Snapshot
 from workstation.headless.scenario import Scenario
-from workstation.kinematics.coupled import CoupledRobot
+from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake import load_default
 from workstation.recording.telemetry import TelemetryWriter
-from workstation.scene.anatomy import DEFAULT_ANATOMY, Anatomy
-from workstation.service.control_service import Snapshot
 
 MCAP_NAME = "telemetry.mcap"
 VISER_NAME = "scene.viser"
@@ -150,7 +150,7 @@ class _ReplaySource:
 
         self.anatomy = anatomy
         self.holes = anatomy.holes()
-        self.robot = CoupledRobot(load_default())
+        self.model = RobotModel(load_default())
         self.settings = ControllerSettings()
         self.holder: str | None = None
         self._snap = first
@@ -179,8 +179,7 @@ def record_scene(
     server = viser.ViserServer(host="127.0.0.1", port=0, label="SDM replay", verbose=False)
     try:
         src = _ReplaySource(snaps[0], DEFAULT_ANATOMY)
-        viewer = SceneViewer(server, cast(ControlService, src))
-        viewer.show_path(scenario.path_array(), scenario.closed)
+        viewer = SceneViewer(server, cast(ControlService, src), lesion_path=scenario.lesion_path())
         ser = server.get_scene_serializer()
         frame_s = 1.0 / scene_hz
         t_next = snaps[0].t_s

@@ -1,0 +1,7 @@
+"""``python -m workstation ...`` is the ``workstation`` command."""
+
+import sys
+
+from workstation.app.cli import main
+
+sys.exit(main())
