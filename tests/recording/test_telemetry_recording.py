@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from workstation.api.schemas import StateOut
+from workstation.core.state_schema import StateOut, state_out
 from workstation.recording import channels as ch
 from workstation.recording.reader import read_recording
 from workstation.recording.telemetry import TelemetryRecorder
@@ -66,7 +66,7 @@ def test_read_back_equals_published(service: ControlService, tmp_path: Path) -> 
     assert not back.truncated and back.gaps == [] and stats.gaps == []
     assert len(back.states) == len(published) == stats.frames
     for got, want in zip(back.states, published, strict=True):
-        assert got == StateOut.from_snapshot(want).model_dump()  # every field, exactly (floats round-trip)
+        assert got == state_out(want).model_dump()  # every field, exactly (floats round-trip)
         StateOut.model_validate(got)
     snaps = back.snapshots()
     assert all(

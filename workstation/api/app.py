@@ -41,6 +41,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from workstation.api.schemas import (
@@ -60,6 +61,7 @@ from workstation.api.schemas import (
 )
 from workstation.control.trajectory import Polyline
 from workstation.control.workspace import ToolWorkspace
+from workstation.core.state_schema import state_out
 from workstation.recording import manager as rec_files
 from workstation.recording.manager import ID_PATTERN, RecordingBusyError, RecordingInfo, RecordingManager
 from workstation.recording.reader import RecordingError
@@ -201,7 +203,7 @@ class _Api:
             speed_m_s=meta.speed_m_s,
         )
 
-    def fresh_state(self, timeout_s: float = 0.25) -> StateOut:
+    def fresh_state(self, timeout_s: float = 0.25) -> BaseModel:
         """The state after the next period (so a command's effect shows), or the latest one."""
         svc = self.service
         seq0 = svc.snapshot().seq
@@ -209,7 +211,7 @@ class _Api:
             t_end = time.monotonic() + timeout_s
             while svc.snapshot().seq <= seq0 + 1 and time.monotonic() < t_end:
                 time.sleep(svc.period_s / 2)
-        return StateOut.from_snapshot(svc.snapshot())
+        return state_out(svc.snapshot())
 
 
 def is_rest_id(client_id: str) -> bool:
@@ -383,9 +385,9 @@ def create_app(
 
     # ------------------------------------------------------------------ state -----------------
     @r.get("/state", response_model=StateOut, tags=["state"])
-    def state() -> StateOut:
+    def state() -> BaseModel:
         """The latest snapshot of the control loop (world frame, SI units)."""
-        return StateOut.from_snapshot(service.snapshot())
+        return state_out(service.snapshot())
 
     # ------------------------------------------------------------------ motion ----------------
     @r.put("/target", response_model=TargetOut, tags=["motion"], responses=_responses(409, 422))
@@ -472,25 +474,25 @@ def create_app(
         return _control(cid)
 
     @r.post("/enable", response_model=StateOut, tags=["lease"], responses=_responses(409, 422))
-    def enable(cid: Client) -> StateOut:
+    def enable(cid: Client) -> BaseModel:
         """Enable motion (holder only; 409 while the e-stop is latched). Returns the state after it."""
         service.enable(cid)
         return api.fresh_state()
 
     @r.post("/disable", response_model=StateOut, tags=["lease"], responses=_responses(409, 422))
-    def disable(cid: Client) -> StateOut:
+    def disable(cid: Client) -> BaseModel:
         """Disable motion (holder only): the robot stops where it is."""
         service.disable(cid)
         return api.fresh_state()
 
     @r.post("/estop", response_model=StateOut, tags=["lease"], responses=_responses(422))
-    def estop(cid: Client) -> StateOut:
+    def estop(cid: Client) -> BaseModel:
         """E-stop, open to every authenticated client: stops at once and latches."""
         service.estop(cid)
         return api.fresh_state()
 
     @r.post("/estop/reset", response_model=StateOut, tags=["lease"], responses=_responses(409, 422))
-    def estop_reset(cid: Client) -> StateOut:
+    def estop_reset(cid: Client) -> BaseModel:
         """Clear the e-stop latch (holder only); motion stays disabled until POST /enable."""
         service.reset_estop(cid)
         return api.fresh_state()
@@ -710,7 +712,7 @@ def create_app(
         next_t = time.monotonic()
         try:
             while True:
-                await send(StateOut.from_snapshot(service.snapshot()).model_dump_json())
+                await send(state_out(service.snapshot()).model_dump_json())
                 next_t += period
                 delay = next_t - time.monotonic()
                 if delay < -period:  # fell behind (slow client): do not burst to catch up

@@ -13,7 +13,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from workstation.core.state import Snapshot
+from workstation.core.state_schema import StateOut
+
+__all__ = ["StateOut"]  # the state's JSON shape, derived from ``Snapshot`` (core.state_schema)
 
 #: Largest magnitude of a coordinate accepted in a request [m] (the UR5 reaches ~0.85 m).
 COORD_MAX_M = 10.0
@@ -113,86 +115,6 @@ class TargetOut(_Out):
     """The accepted tip target."""
 
     position_m: Vec3Out = Field(description="tip target x, y, z [m]")
-
-
-class StateOut(_Out):
-    """The control service's latest snapshot (world frame, SI units; see ``Snapshot``)."""
-
-    seq: int = Field(description="period counter")
-    t_s: float = Field(description="time since the loop started [s]")
-    q: list[float] = Field(min_length=7, max_length=7, description="6 joints [rad], then the cable [m]")
-    tip_m: Vec3Out = Field(description="measured tip (physical snake) [m]")
-    model_tip_m: Vec3Out = Field(description="tip of the fitted model at q [m]")
-    target_m: Vec3Out = Field(description="goal the reference moves toward [m]")
-    reference_m: Vec3Out = Field(description="rate-limited reference [m]")
-    tip_error_m: float = Field(description="|tip − reference| [m]")
-    rcm_m: Vec3Out = Field(description="RCM point (current screw hole center) [m]")
-    entry_axis: Vec3Out = Field(description="unit axis of the hole into the body")
-    rcm_distance_m: float = Field(description="shaft axis distance from the RCM point [m]")
-    eps_m: float = Field(description="RCM tolerance ε [m]")
-    cable_m: float = Field(description="cable displacement q_sdm [m]")
-    status: str = Field(description="solver status of the last step ('none' when not stepping)")
-    message: str = Field(description="why the last step held (empty if it did not)")
-    solve_us: float = Field(description="QP time of the last step [µs]")
-    step_us: float = Field(description="controller step wall time [µs]")
-    period_s: float = Field(description="last loop period [s]")
-    period_mean_s: float = Field(description="mean loop period over the last second [s]")
-    period_max_s: float = Field(description="largest loop period over the last second [s]")
-    rate_hz: float = Field(description="nominal loop rate [Hz]")
-    mode: Literal["disabled", "idle", "tracking", "path", "hold", "estop", "fault"]
-    enabled: bool
-    estop: bool
-    holder: str | None = Field(description="who holds the control lease")
-    hole_index: int = Field(description="screw hole docked in (GET /entries)")
-    path_id: int = Field(description="running path id (0 = none)")
-    path_progress: float = Field(description="fraction of the running path done, 0..1")
-    tip_speed_m_s: float = Field(description="tip speed limit in force [m/s]")
-    held_steps: int = Field(description="failed (held) steps since start")
-    arm_link: str = Field(description="arm link: disconnected, connecting, ready, moving or fault")
-    cable_link: str = Field(description="cable drive link: disconnected, connecting, ready, moving or fault")
-    fault: str = Field(description="why motion cannot run now (lost link, protective stop, drive fault); '' if none")
-    hardware: bool = Field(description="true: the real robot (network drivers); false: simulation")
-    wall_s: float = Field(description="wall-clock time of the period (Unix epoch) [s]")
-
-    @classmethod
-    def from_snapshot(cls, s: Snapshot) -> StateOut:
-        return cls(
-            seq=s.seq,
-            t_s=s.t_s,
-            q=s.q.tolist(),
-            tip_m=s.tip_m.tolist(),
-            model_tip_m=s.model_tip_m.tolist(),
-            target_m=s.target_m.tolist(),
-            reference_m=s.reference_m.tolist(),
-            tip_error_m=s.tip_error_m,
-            rcm_m=s.rcm_m.tolist(),
-            entry_axis=s.entry_axis.tolist(),
-            rcm_distance_m=s.rcm_distance_m,
-            eps_m=s.eps_m,
-            cable_m=s.cable_m,
-            status=s.status,
-            message=s.message,
-            solve_us=s.solve_us,
-            step_us=s.step_us,
-            period_s=s.period_s,
-            period_mean_s=s.period_mean_s,
-            period_max_s=s.period_max_s,
-            rate_hz=s.rate_hz,
-            mode=s.mode,  # type: ignore[arg-type]
-            enabled=s.enabled,
-            estop=s.estop,
-            holder=s.holder,
-            hole_index=s.hole_index,
-            path_id=s.path_id,
-            path_progress=s.path_progress,
-            tip_speed_m_s=s.tip_speed_m_s,
-            held_steps=s.held_steps,
-            arm_link=s.arm_link,
-            cable_link=s.cable_link,
-            fault=s.fault,
-            hardware=s.hardware,
-            wall_s=s.wall_s,
-        )
 
 
 class PathStatus(_Out):

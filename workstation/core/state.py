@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Annotated, get_type_hints
 
 import numpy as np
 
@@ -29,82 +30,56 @@ class Mode(StrEnum):
 
 @dataclass(frozen=True, slots=True)
 class Snapshot:
-    """Immutable state of the service after one period (world frame, SI units).
+    """Immutable state of the loop after one period (world frame, SI units).
 
-    Attributes:
-        seq: period counter (0 = before the first period).
-        t_s: time since the loop started [s].
-        q: configuration, 6 joints [rad] + cable [m]. Shape (7,).
-        tip_m: tip of the physical snake [m], shape (3,): the plant model at the measured ``q``
-            (in simulation the plant itself; on hardware an estimate — there is no tip sensor).
-        model_tip_m: tip of the fitted model at ``q`` [m]. Shape (3,).
-        target_m: the goal the reference is moving toward (posted target or path point) [m].
-        reference_m: the rate-limited reference handed to the controller [m]. Shape (3,).
-        tip_error_m: ``|tip_m − reference_m|`` [m].
-        rcm_m: the RCM point (center of the current screw hole) [m]. Shape (3,).
-        entry_axis: the hole's unit axis into the body. Shape (3,).
-        rcm_distance_m: distance of the shaft axis from ``rcm_m`` [m].
-        eps_m: the RCM tolerance ε [m].
-        cable_m: cable displacement ``q_sdm`` [m].
-        status: solver status of the last step ("solved", ..., or "none" when not stepping).
-        message: why the last step held (empty when it did not).
-        solve_us: QP time of the last step [µs].
-        step_us: wall time of the last controller step [µs].
-        period_s: the last measured loop period [s].
-        period_mean_s: mean period over the last second [s].
-        period_max_s: largest period over the last second [s].
-        rate_hz: nominal loop rate [Hz].
-        mode: ``Mode`` value.
-        enabled: motion enabled by the operator.
-        estop: e-stop latched.
-        holder: id of the client holding control, or None.
-        hole_index: index of the screw hole the tool is docked in (``Anatomy.holes()``).
-        path_progress: fraction of the running path done (0..1; 0 when none).
-        tip_speed_m_s: the tip speed limit in force [m/s].
-        held_steps: failed (held) steps since start.
-        path_id: id of the running path (``run_path``'s return value), 0 when none runs.
-        arm_link: the arm driver's link state (``hardware.base.LinkState`` value).
-        cable_link: the cable driver's link state.
-        fault: why motion cannot run (a link fault, a protective stop, ...); "" when none.
-        wall_s: wall-clock time (``time.time()``, Unix epoch) at the start of the period [s].
-        hardware: the robot is real (network drivers), not simulated.
+    Each field's meaning, unit and shape is annotated on it (``field_doc``); the API's
+    ``StateOut`` takes its descriptions from there.
     """
 
-    seq: int
-    t_s: float
-    q: FloatArray
-    tip_m: FloatArray
-    model_tip_m: FloatArray
-    target_m: FloatArray
-    reference_m: FloatArray
-    tip_error_m: float
-    rcm_m: FloatArray
-    entry_axis: FloatArray
-    rcm_distance_m: float
-    eps_m: float
-    cable_m: float
-    status: str
-    message: str
-    solve_us: float
-    step_us: float
-    period_s: float
-    period_mean_s: float
-    period_max_s: float
-    rate_hz: float
-    mode: str
-    enabled: bool
-    estop: bool
-    holder: str | None
-    hole_index: int
-    path_progress: float
-    tip_speed_m_s: float
-    held_steps: int
-    path_id: int = 0
-    arm_link: str = "sim"
-    cable_link: str = "sim"
-    fault: str = ""
-    wall_s: float = 0.0
-    hardware: bool = False
+    seq: Annotated[int, "period counter (0 = before the first period)"]
+    t_s: Annotated[float, "time since the loop started [s]"]
+    q: Annotated[FloatArray, "configuration: 6 joints [rad], then the cable [m]. Shape (7,)"]
+    tip_m: Annotated[
+        FloatArray,
+        "tip of the physical snake [m]. Shape (3,). In simulation the plant's; on hardware the plant "
+        "model at the measured q (an estimate: there is no tip sensor)",
+    ]
+    model_tip_m: Annotated[FloatArray, "tip of the fitted model at q [m]. Shape (3,)"]
+    target_m: Annotated[FloatArray, "the goal the reference moves toward (posted target or path point) [m]"]
+    reference_m: Annotated[FloatArray, "the rate-limited reference handed to the controller [m]. Shape (3,)"]
+    tip_error_m: Annotated[float, "|tip − reference| [m]"]
+    rcm_m: Annotated[FloatArray, "the RCM point (center of the current screw hole) [m]. Shape (3,)"]
+    entry_axis: Annotated[FloatArray, "the hole's unit axis into the body. Shape (3,)"]
+    rcm_distance_m: Annotated[float, "distance of the shaft axis from the RCM point [m]"]
+    eps_m: Annotated[float, "the RCM tolerance ε [m]"]
+    cable_m: Annotated[float, "cable displacement q_sdm [m]"]
+    status: Annotated[str, "solver status of the last step ('none' when not stepping)"]
+    message: Annotated[str, "why the last step held (empty when it did not)"]
+    solve_us: Annotated[float, "QP time of the last step [µs]"]
+    step_us: Annotated[float, "wall time of the last controller step [µs]"]
+    period_s: Annotated[float, "the last measured loop period [s]"]
+    period_mean_s: Annotated[float, "mean loop period over the last second [s]"]
+    period_max_s: Annotated[float, "largest loop period over the last second [s]"]
+    rate_hz: Annotated[float, "nominal loop rate [Hz]"]
+    mode: Annotated[str, "what the loop is doing: a Mode value"]
+    enabled: Annotated[bool, "motion enabled by the holder"]
+    estop: Annotated[bool, "e-stop latched"]
+    holder: Annotated[str | None, "who holds the control lease (None: nobody)"]
+    hole_index: Annotated[int, "screw hole the tool is docked in (index in Anatomy.holes(), GET /entries)"]
+    path_progress: Annotated[float, "fraction of the running path done, 0..1 (0 when none)"]
+    tip_speed_m_s: Annotated[float, "tip speed limit in force [m/s]"]
+    held_steps: Annotated[int, "failed (held) steps since start"]
+    path_id: Annotated[int, "id of the running path (0 = none)"] = 0
+    arm_link: Annotated[str, "arm link: disconnected, connecting, ready, moving or fault (sim: simulated)"] = "sim"
+    cable_link: Annotated[str, "cable drive link: disconnected, connecting, ready, moving or fault"] = "sim"
+    fault: Annotated[str, "why motion cannot run now (lost link, protective stop, drive fault); '' if none"] = ""
+    wall_s: Annotated[float, "wall-clock time at the start of the period (Unix epoch) [s]"] = 0.0
+    hardware: Annotated[bool, "true: the real robot (network drivers); false: simulation"] = False
+
+
+def field_doc(name: str) -> str:
+    """The documentation (meaning, unit, shape) of ``Snapshot``'s field ``name``."""
+    return str(get_type_hints(Snapshot, include_extras=True)[name].__metadata__[0])
 
 
 def read_only(a: FloatArray | Sequence[float]) -> FloatArray:

@@ -29,10 +29,9 @@ from workstation.core.state import Snapshot
 from workstation.headless.scenario import Scenario
 from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake import load_default
+from workstation.recording.files import MCAP_NAME, VISER_NAME
 from workstation.recording.telemetry import TelemetryWriter
 
-MCAP_NAME = "telemetry.mcap"
-VISER_NAME = "scene.viser"
 #: Holder recorded in the simulated snapshots.
 SIM_HOLDER = "simulate"
 

@@ -23,7 +23,7 @@ import json
 import math
 from typing import Any
 
-from workstation.api.schemas import StateOut
+from workstation.core.state_schema import StateOut
 from workstation.kinematics.ur5 import JOINT_NAMES as UR5_JOINT_NAMES
 
 #: MCAP profile string of these files (empty = no ROS profile) and our metadata record's name.
@@ -42,8 +42,6 @@ PATHS = "/paths"
 #: Names of the joints in ``/joint_states`` (DH joints 1..6, then the cable).
 JOINT_NAMES = (*UR5_JOINT_NAMES, "q_sdm")
 
-#: The ``/state`` fields: exactly the API's ``StateOut`` (one typed schema for both).
-STATE_FIELDS: tuple[str, ...] = tuple(StateOut.model_fields)
 
 # foxglove.Log levels.
 LOG_INFO = 2

@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from workstation.headless.record import MCAP_NAME, VISER_NAME
+from workstation.recording.files import MCAP_NAME, VISER_NAME
 from workstation.recording.reader import RecordingError
 
 

@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from workstation.recording.files import FRAMES_NAME, INFO_NAME, MCAP_NAME, REPLAY_NAME, VISER_NAME
 from workstation.recording.scene import SceneRecorder
 from workstation.recording.telemetry import SnapshotSource, TelemetryRecorder
 
@@ -40,11 +41,7 @@ def default_recordings_dir() -> Path:
 ID_PATTERN = r"^[0-9]{8}-[0-9]{6}(-[0-9]{1,4})?$"
 _ID_RE = re.compile(ID_PATTERN)
 
-MCAP = "telemetry.mcap"
-VISER = "scene.viser"
-CSV = "frames.csv"
-HTML = "replay.html"
-INFO = "recording.json"
+MCAP, VISER, CSV, HTML, INFO = MCAP_NAME, VISER_NAME, FRAMES_NAME, REPLAY_NAME, INFO_NAME
 #: Files a recording can be downloaded as.
 FILES = (MCAP, CSV, VISER, HTML)
 

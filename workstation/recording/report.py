@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from workstation.core.state import FRAME_COLUMNS
+from workstation.recording.files import MCAP_NAME
 from workstation.recording.summary import Summary, SummaryError, summarize
 
 #: Figure resolution [dpi].
@@ -97,7 +98,7 @@ def load_run(
             dt = float(np.median(np.diff(data["t_s"]))) if len(data["t_s"]) > 1 else 1.0
             info, eps = _RunInfo(p.name, 1.0 / dt, math.nan), math.nan
         return data, info, eps, stored
-    mcap = p / "telemetry.mcap" if p.is_dir() else p
+    mcap = p / MCAP_NAME if p.is_dir() else p
     if not mcap.is_file():
         raise ReportError(f"{run}: neither a simulate folder (frames.csv) nor a telemetry .mcap")
     from workstation.recording.export import frames_columns

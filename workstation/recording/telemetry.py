@@ -26,6 +26,7 @@ from typing import IO, Any, Protocol
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from workstation.core.state_schema import state_dict
 from workstation.kinematics import ur5
 from workstation.kinematics.coupled import ToolGeometry
 from workstation.kinematics.snake import SnakeModel, load_default
@@ -46,15 +47,6 @@ class SnapshotSource(Protocol):
     def snapshot(self) -> Any: ...
 
     def snapshots_since(self, seq: int) -> Sequence[Any]: ...
-
-
-def state_dict(snap: Any) -> dict[str, Any]:
-    """The ``/state`` message of a snapshot: the ``StateOut`` fields (arrays as lists)."""
-    out: dict[str, Any] = {}
-    for name in ch.STATE_FIELDS:
-        v = getattr(snap, name)
-        out[name] = v.tolist() if isinstance(v, np.ndarray) else v
-    return out
 
 
 @dataclass
