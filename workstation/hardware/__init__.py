@@ -1,1 +1,1 @@
-"""Robot drivers: the UR5 arm and the cable motor, simulated or over the network (issue 5)."""
+"""Robot drivers: the UR5 arm and the cable motor, simulated or over the network."""

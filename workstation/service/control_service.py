@@ -1,4 +1,4 @@
-"""The control service: one fixed-rate loop that owns the robot (issue 3, architecture "one picture").
+"""The control service: one fixed-rate loop that owns the robot (docs/architecture.md).
 
 Per period ``k`` (nominal period ``T = 1 / rate_hz``):
 
