@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import host_steal  # noqa: E402
+from benchmarks import host_steal
 
 TICK = 1.0 / os.sysconf("SC_CLK_TCK")
 

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import stall_trace  # noqa: E402
+from benchmarks import stall_trace
 
 T = 0.002
 

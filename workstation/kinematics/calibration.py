@@ -1,32 +1,15 @@
 """Fit the report's snake model (``snake.SnakeModel``) to tip characterization data.
 
-Data: a CSV with the columns ``q_sdm_m, tip_x_m, tip_y_m, tip_z_m`` (SI units, snake base
-frame; an ``l_hat`` column and ``#`` comment lines are allowed and ignored).
+Data: CSV columns ``q_sdm_m, tip_x_m, tip_y_m, tip_z_m`` (SI, snake base frame; ``#`` comments
+and an ``l_hat`` column are ignored). Fitted in millimetres for conditioning, stored in SI:
 
-Model (report eq. 3, brief §3), with ``t = 1 − q_sdm / q_max``:
+1. β by linear least squares of ``p_x`` on the measured x (the Bernstein basis is linear);
+2. the sum of sines on ``(p_x(q), z)`` by variable projection over a grid of frequency triples,
+   the best few polished by bounded nonlinear least squares;
+3. all parameters refined jointly on the x and z residuals.
 
-    p_x(q) = Σ_{k=0..n} β_k · C(n, k) · t^k · (1 − t)^(n−k)
-    p_z(q) = Σ_{i=1..3} a_i · sin(b_i · p_x(q) + c_i),     p_y = 0
-
-Everything is fitted in millimetres (β, a in mm; b in rad/mm) for conditioning and converted
-to SI (m, rad/m) for the model. The pipeline:
-
-1. β by linear least squares of ``p_x`` on the measured x (the Bernstein basis is linear).
-2. Sum of sines on ``(p_x(q), z)``: for fixed frequencies ``b_i`` the model is linear in
-   ``(a_i cos c_i, a_i sin c_i)``, so a grid of frequency triples is scored by linear least
-   squares (variable projection); the best few triples start bounded nonlinear least squares
-   (``scipy.optimize.least_squares``, TRF) and the lowest cost wins.
-3. Joint refinement of all parameters on the x and z residuals.
-
-The order ``n`` is chosen by K-fold cross-validation over ``n = 2..8``: the held-out error is
-the RMS 3-D tip distance on the left-out samples. Per fold, stage 2 runs once (on ``p_x`` of
-the richest order) and seeds stages 1 + 3 for every candidate order. Let ``n*`` be the order
-with the smallest held-out mean squared error; the chosen ``n`` is the smallest order whose
-per-sample squared held-out errors are not worse than those of ``n*`` by more than one
-standard error of the paired difference ("within noise of the best").
-
-Residuals are reported as the 3-D distance between the fitted model tip ``(p_x, 0, p_z)`` and
-the measured tip, in mm.
+The order ``n`` is the smallest of 2..8 whose K-fold held-out error is within one standard
+error of the best. Residuals are 3-D tip distances in mm. Details: ``docs/kinematics.md``.
 """
 
 from __future__ import annotations

@@ -1,27 +1,15 @@
-"""The coupled 7-DoF robot: UR5 + actuation unit + straight shaft + snake (brief §3, report eq. 5–6).
+"""The coupled 7-DoF robot: UR5 + actuation unit + straight shaft + snake (report eq. 5–6).
 
-Generalized coordinates ``q = [θ_1..θ_6 (rad), q_sdm (m)]``, shape (7,).
+``q = [θ_1..θ_6 (rad), q_sdm (m)]``. The tool is rigid on the flange (DH frame 6):
+``T_flange_snakebase = Trans_z(L_au + L_shaft)``, the shaft axis ``a = R_world_flange[:, 2]``,
+the snake bending in the flange x–z plane. With the snake tip ``p_base_tip = (p_x, 0, p_z)``:
 
-Tool frames, all rigidly attached to the UR5 flange (DH frame 6) with the same orientation:
+    p_world_tip = p_world_snakebase + R_world_flange · p_base_tip                 (eq. 5)
+    J_tip = [ z_i × (p_tip − o_i) | R · dp_base_tip/dq_sdm ] ∈ R^{3×7}             (eq. 6)
 
-    T_flange_shaftstart = Trans_z(L_au)            (end of the 30 cm actuation unit)
-    T_flange_snakebase  = Trans_z(L_au + L_shaft)  (end of the straight shaft)
-
-so the shaft axis is the flange z axis ``a = R_world_flange[:, 2]`` and the snake bends in the
-flange x–z plane. With the fitted snake tip ``p_base_tip = (p_x, 0, p_z)``:
-
-    p_world_tip = p_world_snakebase + R_world_flange · p_base_tip                  (eq. 5)
-    v_tip = v_base + R · ṗ_base_tip + ω_base × (R · p_base_tip)
-    J_tip = [ z_i × (p_tip − o_i) | R · dp_base_tip/dq_sdm ] ∈ R^{3×7}               (eq. 6)
-
-The shaft point closest to the RCM point ``r``: with the shaft start ``p_s`` and axis ``a``,
-``s = (r − p_s)·a`` (arc length from the shaft start), ``c = p_s + s a``, ``u = r − c``.
-Its total derivative (the point slides along the shaft as the shaft moves) is
-
-    ∂c/∂θ_i = z_i × (c − o_i) + a · ∂s/∂θ_i,
-    ∂s/∂θ_i = −a·(z_i × (p_s − o_i)) + (r − p_s)·(z_i × a),
-
-and ``∂c/∂q_sdm = 0``.
+The shaft point closest to the RCM point ``r``: ``s = (r − p_s)·a``, ``c = p_s + s a``,
+``u = r − c``, with ``∂c/∂θ_i = z_i × (c − o_i) + a ∂s/∂θ_i`` (it slides along the shaft) and
+``∂c/∂q_sdm = 0``. Derivation: ``docs/kinematics.md``.
 """
 
 from __future__ import annotations

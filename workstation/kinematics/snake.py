@@ -1,24 +1,14 @@
-"""The report's data-fitted snake model (report eq. 3–4, brief §3).
+"""The report's data-fitted snake model (report eq. 3–4), the only snake the controller knows.
 
-In the snake base frame (z along the straight shaft, x in the bending plane, y normal to it)
-the tip of the flexible part is
+In the snake base frame (z along the shaft, x in the bending plane), with
+``t = 1 − q_sdm / q_max`` (``q_sdm = 0`` ↔ straight; ``l_hat = (1 + t) / 2``):
 
-    p_x = B_n(t) = Σ_{k=0..n} β_k · C(n, k) · t^k · (1 − t)^(n−k)
-    p_y = 0
+    p_x = B_n(t) = Σ_{k=0..n} β_k · C(n, k) · t^k · (1 − t)^(n−k),   p_y = 0
     p_z = Σ_{i=1..3} a_i · sin(b_i · p_x + c_i)
 
-with the normalized string length ``l_hat = 1 − q_sdm / (2 · q_max)`` (``q_sdm`` the cable
-displacement [m], ``q_max`` = 9 mm, so ``q_sdm = 0`` ↔ straight, ``l_hat = 1``) and the
-Bernstein argument ``t = 2 · l_hat − 1 ∈ [0, 1]`` (the characterized range ``l_hat ∈ [0.5, 1]``
-mapped onto the basis' interval; ``t = 1 − q_sdm / q_max``).
-
-Units: β_k and a_i in metres, b_i in rad/m, c_i in rad. The derivative with respect to the
-cable (report eq. 4, by the chain rule):
-
-    dp_x/dq = B_n'(t) · dt/dq,   dt/dq = −1 / q_max
-    dp_z/dq = Σ a_i b_i cos(b_i p_x + c_i) · dp_x/dq
-
-This is the only snake the controller knows; the physical plant is in ``snake_physics``.
+β_k and a_i in metres, b_i in rad/m, c_i in rad; ``dp/dq_sdm`` by the chain rule
+(``dt/dq = −1 / q_max``). The physical plant is ``snake_physics``; the derivation is in
+``docs/kinematics.md``.
 """
 
 from __future__ import annotations

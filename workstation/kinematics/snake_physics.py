@@ -1,43 +1,16 @@
-"""Pseudo-rigid-body model of the notched nitinol tube: the simulated "real" snake (the plant).
+"""Pseudo-rigid-body model of the notched nitinol tube: the simulated physical snake (the plant).
 
-The controller never sees this module; it only knows the fitted ``snake.SnakeModel``. The
-plant generates the characterization data (``assets/snake/make_characterization.py``) and
-plays the physical snake in simulation (brief §3).
+The controller never sees this module (it knows ``snake.SnakeModel`` only); the plant makes the
+characterization data and plays the physical snake in simulation. ``N`` revolute notch joints
+about +y at ``s_i = (i − ½) L / N``; one cable at offset ``r_c`` whose tension decays along the
+channel by capstan friction, so distal joints bend less (not a constant-curvature arc):
 
-Geometry (snake base frame: origin at the start of the flexible part, z along the straight
-shaft, x in the bending plane, y the bending axis). The flexible length ``L`` carries ``N``
-revolute notch joints, each at the centre of an equal cell of length ``h = L / N``:
+    T_i = T_0 · exp(−μ Σ_{j<i} θ_j),   k_i θ_i = r_c T_i,   k_i = k̄ (1 + g (s_i / L − ½))
+    q_sdm(T_0) = r_c Σ θ_i(T_0) + T_0 / k_cable          (take-up + cable stretch)
+    p_tip = Σ_m ℓ_m (sin φ_m, 0, cos φ_m)                  (φ_m: angle after joint m)
 
-    s_i = (i − ½) · h,   i = 1..N          (arc length of joint i from the base)
-
-so the rigid links are ``h/2`` (base → joint 1), ``h`` (joint i → joint i+1) and ``h/2``
-(joint N → tip). All joints rotate about +y; a positive angle turns +z toward +x.
-
-Statics (one cable at offset ``r_c`` from the neutral axis, terminated at the tip). The cable
-tension decays along the channel by capstan friction, counted from the proximal end:
-
-    T_i = T_0 · exp(−μ · Φ_i),   Φ_i = Σ_{j<i} θ_j          (Φ_1 = 0)
-    k_i · θ_i = r_c · T_i                                    (moment balance at joint i)
-
-so distal joints bend less than proximal ones: the backbone is NOT a constant-curvature arc.
-The joint stiffness may vary along the tube (notch depth), linearly in arc length:
-
-    k_i = k̄ · (1 + g · (s_i / L − ½))
-
-Cable displacement = geometric take-up + cable (and sheath) stretch:
-
-    q_sdm(T_0) = r_c · Σ_i θ_i(T_0) + T_0 / k_cable
-
-``q_sdm(T_0)`` is strictly increasing and concave (for μ·θ_i < 1), so Newton's method from a
-point left of the root converges monotonically; it is safeguarded by the bracket
-``[0, k_cable · q_sdm]`` anyway. The last solution warm-starts the next solve.
-
-Forward kinematics, with ``φ_m`` the cumulative angle after joint m (φ_0 = 0) and ``ℓ_m`` the
-length of the link leaving joint m (ℓ_0 = ℓ_N = h/2, else h):
-
-    p_tip = Σ_{m=0..N} ℓ_m · (sin φ_m, 0, cos φ_m)
-
-All lengths in metres, angles in radians, forces in newtons.
+``q_sdm(T_0)`` is increasing and concave, solved by safeguarded Newton warm-started from the last
+solution. Metres, radians, newtons. Derivation: ``docs/kinematics.md``.
 """
 
 from __future__ import annotations

@@ -110,7 +110,7 @@ class ArmKinematics(NamedTuple):
         """
         d = p_world - self.o
         z = self.z
-        # z × d written out: np.cross costs ~50 µs a call here, this ~5 µs.
+        # z × d written out: np.cross is slow on 3-vectors.
         return np.array(
             [
                 z[:, 1] * d[:, 2] - z[:, 2] * d[:, 1],

@@ -1,22 +1,13 @@
 """The UR5 URDF of ``example-robot-data`` and how its frames map onto the DH model of ``ur5``.
 
-The DH model (:mod:`workstation.kinematics.ur5`) is what the controller uses; the URDF is only
-for display (meshes in the viser scene) and as an independent check of the DH numbers. This
-module finds the URDF on disk, loads it with yourdfpy (resolving its ``package://`` mesh
-paths), and states the fixed transforms between the two models. See ``docs/conventions.md``,
-section "UR5: URDF frames vs DH frames", for how they were found and verified.
+The DH model is what the controller uses; the URDF is for display (the scene's meshes) and an
+independent check of the DH numbers. This module finds and loads the URDF (yourdfpy, resolving
+``package://`` mesh paths) and states the fixed transforms between the two models.
 
-Frame names (``T_a_b`` = pose of frame ``b`` in frame ``a``, metres and radians):
-
-* ``world`` (ours): the DH base frame 0 of the UR5, z up, the UR controller's ``base``.
-* URDF links: ``world`` (the URDF's root; called ``urdfroot`` here to avoid the name clash),
-  ``base_link`` (coincides with the URDF root), ``base`` (``base_link`` turned by π about z),
-  ``shoulder_link`` ... ``wrist_3_link``, ``ee_link`` and ``tool0``.
-* ``flange``: DH frame 6, the tool flange.
-
-Findings (verified in ``tests/kinematics/test_ur5.py``): DH ``world`` = URDF ``base``, DH
-``flange`` = URDF ``tool0``, and the URDF joint angles equal the DH joint angles (same zeros,
-same directions, same order).
+Verified in ``tests/kinematics/test_ur5.py``: DH ``world`` (frame 0, z up, the controller's
+``base``) = URDF ``base``, DH ``flange`` (frame 6) = URDF ``tool0``, and the URDF joint angles
+equal the DH ones. The URDF's own root is called ``urdfroot`` here (it is named ``world``).
+Frame names and how they were found: ``docs/conventions.md`` and ``docs/kinematics.md``.
 """
 
 from __future__ import annotations

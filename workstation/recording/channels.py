@@ -1,20 +1,12 @@
 """MCAP topics of a telemetry recording and their JSON schemas (world frame, SI units).
 
-Every message is JSON (MCAP message encoding ``json``, schema encoding ``jsonschema``). The
-visual channels use Foxglove's well-known schema names and shapes, so Foxglove's 3D, Plot, Raw
-Messages and Log panels show them without configuration:
-
-| topic | schema | rate | content |
-|---|---|---|---|
-| ``/state`` | ``sdm.State`` (= the API's ``StateOut``) | every period | the control service's snapshot |
-| ``/joint_states`` | ``sdm.JointState`` | every period | 6 joints [rad] + cable [m], ROS-like |
-| ``/tf`` | ``foxglove.FrameTransforms`` | ``visual_hz`` | world→flange→snakebase→tip, world→rcm |
-| ``/tip``, ``/target``, ``/reference`` | ``foxglove.PoseInFrame`` | ``visual_hz`` | points in ``world`` |
-| ``/events`` | ``foxglove.Log`` (+ ``kind``, ``seq``, ``t_s``) | on change | enable, e-stop, faults, modes |
-| ``/paths`` | ``foxglove.PosesInFrame`` (+ ``path_id``, ``speed_m_s``, ``closed``) | when posted | waypoints |
-
-Timestamps (``log_time`` and the ``timestamp`` fields) are nanoseconds since the Unix epoch:
-the loop's start (wall clock) plus the snapshot's ``t_s``.
+Every message is JSON (``json`` messages, ``jsonschema`` schemas); the visual channels use
+Foxglove's well-known schemas so Foxglove shows them without configuration: ``/state``
+(``sdm.State`` = ``StateOut``, every period), ``/joint_states``, ``/tf`` (world → flange →
+snakebase → tip, world → rcm), ``/tip``, ``/target``, ``/reference`` (``foxglove.PoseInFrame``),
+``/events`` (``foxglove.Log``), ``/paths`` (``foxglove.PosesInFrame``). Timestamps are
+nanoseconds since the Unix epoch: the loop's wall-clock start plus the snapshot's ``t_s``.
+The table of topics, rates and contents: ``docs/recordings.md``.
 """
 
 from __future__ import annotations

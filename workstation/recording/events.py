@@ -1,19 +1,10 @@
 """Events of a run, derived from consecutive snapshots (the recorder sees only snapshots).
 
 An event is emitted for the first snapshot of a recording (``start``) and whenever one of these
-changes between two snapshots:
-
-| kind | from the snapshot field | level |
-|---|---|---|
-| ``enable`` / ``disable`` | ``enabled`` | info |
-| ``estop`` / ``estop_reset`` | ``estop`` | error / info |
-| ``fault`` / ``fault_cleared`` | ``fault`` (absent on older snapshot sources: never) | error / info |
-| ``mode`` | ``mode`` | info (``hold``: warning) |
-| ``holder`` | ``holder`` | info |
-| ``entry`` | ``hole_index`` (a re-dock) | info |
-| ``path_started`` / ``path_ended`` | ``path_id`` | info |
-| ``settings`` | ``eps_m``, ``tip_speed_m_s`` | info |
-| ``gap`` | ``seq`` jumps by more than one (the recorder fell behind) | warning |
+fields changes between two snapshots: ``enabled``, ``estop``, ``fault``, ``mode``, ``holder``,
+``hole_index`` (a re-dock), ``path_id`` (path started / ended), ``eps_m`` or ``tip_speed_m_s``
+(settings); a ``gap`` when ``seq`` jumps by more than one (the recorder fell behind). The kinds
+and their levels: ``docs/recordings.md``.
 """
 
 from __future__ import annotations

@@ -1,24 +1,13 @@
 """Exports: the ``frames.csv`` columns from a telemetry recording, and a self-contained replay HTML.
 
-CSV (``workstation export RUN.mcap --csv OUT.csv``): the columns of the headless simulation's
-``frames.csv`` (``workstation.headless.simulate.FRAME_COLUMNS``), one row per recorded period:
+CSV: ``core.state.FRAME_COLUMNS``, one row per recorded period; ``target_*_m`` is the reference
+handed to the controller and ``tip_error_m = |tip − reference|`` (as in a simulation's
+``frames.csv``); ``shaft_s_m`` is recomputed from ``q`` with the same kinematics; ``phase`` is
+``approach`` / ``track`` while a path runs, else the loop's mode. Numbers are written with
+``repr``, so the export of a ``simulate --record`` run equals its ``frames.csv`` byte for byte.
 
-- ``target_*_m`` is the *reference* handed to the controller (``reference_m``), as in
-  ``frames.csv``, and ``tip_error_m = |tip − reference|``;
-- ``rcm_dist_m`` is the snapshot's ``rcm_distance_m``; ``shaft_s_m`` (not in the snapshot) is
-  recomputed from ``q`` and the RCM point with the same kinematics as the simulation
-  (``CoupledRobot.closest_point``);
-- ``phase``: ``approach`` / ``track`` while a path runs (before / after it reached its first
-  point, i.e. ``path_progress`` = 0 / > 0, the API's ``approaching`` / ``running``), otherwise
-  the loop's mode (``idle``, ``tracking``, ``disabled``, ``hold``, ``estop``).
-
-Numbers are written with ``repr`` (round-trip exact), as ``frames.csv`` is, so the export of a
-``simulate --record`` run is byte-identical to its ``frames.csv``.
-
-HTML: viser's own built client (``viser/client/build/index.html`` of the installed package, one
-file with its scripts inlined) with the ``.viser`` recording embedded as base64 in
-``window.__VISER_EMBED_DATA__``, the global the client plays from (viser's ``as_html`` does the
-same for a live serializer). Nothing is fetched, so it plays from disk (``file://``).
+HTML: viser's built client with the ``.viser`` recording embedded as base64 in
+``window.__VISER_EMBED_DATA__``, so it plays from disk. Details: ``docs/recordings.md``.
 """
 
 from __future__ import annotations

@@ -1,21 +1,11 @@
 """``workstation report RUN --out DIR``: figures of a run and a one-page HTML summary.
 
-RUN is a simulate output folder (``frames.csv`` + ``summary.json``), a folder holding a
-``telemetry.mcap`` (a recording), or an ``.mcap`` file. The frames are the ``frames.csv``
-columns (for an MCAP: ``export.frames_columns``); the numbers are computed by the simulation's
-own ``summarize`` over the ``track`` frames — for a recording without a path, over the frames
-in which motion was enabled (else all frames), which the page says.
-
-Figures (PNG, mm and seconds):
-
-- ``paths.png``: like Fig. 11 of the 2014 report: the desired path (the reference handed to the
-  controller) and the achieved tip positions in 3D and in the X–Z and Y–Z views (world frame),
-  the point of the largest tip error marked;
-- ``errors.png``: tip error and RCM distance (with ε) over time;
-- ``motion.png``: cable displacement and the six joint angles over time.
-
-``report.json`` holds the numbers (the keys of ``summary.json``, SI units), ``report.html``
-shows them (mm) with the figures.
+RUN is a simulate output folder (``frames.csv``), a folder with a ``telemetry.mcap`` or an
+``.mcap`` file. The numbers are ``recording.summary.summarize`` over the ``track`` frames (for a
+recording without a path: the frames with motion enabled, else all), and the page says which.
+Figures (PNG, mm and s): ``paths.png`` (desired path and achieved tip in 3D, X–Z and Y–Z, the
+worst point marked), ``errors.png`` (tip error, RCM distance and ε over time), ``motion.png``
+(cable and joints over time); ``report.json`` (SI) and ``report.html`` (mm).
 """
 
 from __future__ import annotations
