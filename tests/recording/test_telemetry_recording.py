@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from tests.support.wait import wait_until
 from workstation.core.state_schema import StateOut, state_out
 from workstation.recording import channels as ch
 from workstation.recording.reader import read_recording
@@ -23,13 +24,6 @@ from workstation.service.control_service import ControlService
 def service() -> Iterator[ControlService]:
     # Not started: the test ticks the loop itself, so every published snapshot is known.
     yield ControlService(rate_hz=500.0)
-
-
-def _wait(cond, timeout_s: float, what: str) -> None:  # type: ignore[no-untyped-def]
-    t_end = time.monotonic() + timeout_s
-    while not cond():
-        assert time.monotonic() < t_end, f"timed out after {timeout_s} s waiting for {what}"
-        time.sleep(0.01)
 
 
 def test_read_back_equals_published(service: ControlService, tmp_path: Path) -> None:
@@ -53,7 +47,7 @@ def test_read_back_equals_published(service: ControlService, tmp_path: Path) -> 
         if k % 100 == 99:  # let the recorder poll (the history keeps 4096 periods, so nothing is lost)
             time.sleep(0.01)
     last = svc.snapshot().seq
-    _wait(lambda: rec.writer is not None and rec.writer.stats.last_seq == last, 5.0, "the recorder to catch up")
+    wait_until(lambda: rec.writer is not None and rec.writer.stats.last_seq == last, 5.0, "the recorder to catch up")
     stats = rec.stop()
     svc.release_control("t")
     published = [s for s in svc.snapshots_since(first - 1) if s.seq <= last]
@@ -88,7 +82,7 @@ def test_foxglove_schemas_and_summary(service: ControlService, tmp_path: Path) -
     rec.start()
     for _ in range(50):
         service.tick()
-    _wait(lambda: rec.writer is not None and rec.writer.stats.frames >= 50, 5.0, "50 frames")
+    wait_until(lambda: rec.writer is not None and rec.writer.stats.frames >= 50, 5.0, "50 frames")
     rec.stop()
     with path.open("rb") as f:
         reader = make_reader(f)
@@ -125,7 +119,7 @@ def test_gaps_are_recorded(service: ControlService, tmp_path: Path) -> None:
     src = _Source(service.snapshot(), [10, 11, 12, 20, 21])
     rec = TelemetryRecorder(src, tmp_path / "gap.mcap", poll_s=0.005)
     rec.start()
-    _wait(lambda: src.calls >= 2, 5.0, "two polls")
+    wait_until(lambda: src.calls >= 2, 5.0, "two polls")
     stats = rec.stop()
     assert stats.gaps == [(12, 20)]
     back = read_recording(tmp_path / "gap.mcap")
