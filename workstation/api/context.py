@@ -1,0 +1,185 @@
+"""The per-app state of the API: the service, the token, REST clients' activity, paths, recordings.
+
+One ``ApiContext`` per app (``app.state.api``); the routers are built from it. It answers the
+token check, keeps each REST client's last request (a holder silent for longer than
+``lease_timeout_s`` loses the lease), caches the tool's reachable workspace per entry and cone,
+and remembers the geometry of the last ``PATHS_KEPT`` paths for their progress.
+"""
+
+from __future__ import annotations
+
+import math
+import secrets
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel
+
+from workstation.api.errors import ApiError
+from workstation.api.schemas import PathStatus
+from workstation.control.trajectory import Polyline
+from workstation.control.workspace import ToolWorkspace
+from workstation.core.state_schema import state_out
+from workstation.recording.manager import RecordingManager
+from workstation.service.loop_process import Service
+
+#: Paths whose geometry the API remembers for ``GET /paths/{id}``.
+PATHS_KEPT = 256
+
+
+def is_rest_id(client_id: str) -> bool:
+    """True for lease ids the API hands out (``rest`` or ``rest:<X-Client-Id>``)."""
+    return client_id == "rest" or client_id.startswith("rest:")
+
+
+@dataclass
+class PathMeta:
+    """A posted path's geometry and speed [m/s]."""
+
+    line: Polyline
+    speed_m_s: float
+
+
+class ApiContext:
+    """The app's state (see the module docstring).
+
+    Args:
+        service: the control service.
+        token: the bearer token.
+        lease_timeout_s: a REST lease holder silent this long loses the lease [s].
+        recordings: the recording sessions; None: its own, telemetry only, in a temporary folder
+            that ``close`` removes.
+        scene_port: port of the viser scene, reported by ``/health`` (None: not served).
+    """
+
+    def __init__(
+        self,
+        service: Service,
+        token: str,
+        lease_timeout_s: float,
+        recordings: RecordingManager | None = None,
+        scene_port: int | None = None,
+    ) -> None:
+        if not (math.isfinite(lease_timeout_s) and lease_timeout_s > 0):
+            raise ValueError(f"lease_timeout_s must be positive, got {lease_timeout_s}")
+        self.service = service
+        self.token = token
+        self.lease_timeout_s = float(lease_timeout_s)
+        self.scene_port = scene_port
+        self.lock = threading.Lock()
+        self.last_request: dict[str, float] = {}
+        self.in_flight: dict[str, int] = {}
+        self.paths: dict[int, PathMeta] = {}
+        self._workspaces: dict[tuple[int, float], ToolWorkspace] = {}
+        self.started = time.monotonic()
+        self.lease_expiries = 0
+        self._own_dir: tempfile.TemporaryDirectory[str] | None = None
+        if recordings is None:
+            self._own_dir = tempfile.TemporaryDirectory(prefix="sdm-recordings-")
+            recordings = RecordingManager(service, self._own_dir.name)
+        self.recordings = recordings
+
+    def close(self) -> None:
+        """Stop and remove the context's own recordings (shared ones are left to their owner)."""
+        if self._own_dir is not None:
+            self.recordings.close()
+            self._own_dir.cleanup()
+
+    # -- auth and the lease timeout ------------------------------------------------------------
+    def token_ok(self, given: str | None) -> bool:
+        return given is not None and secrets.compare_digest(given.encode(), self.token.encode())
+
+    def begin(self, client_id: str) -> None:
+        """A request of ``client_id`` starts: it counts as activity until it ends."""
+        with self.lock:
+            self.last_request[client_id] = time.monotonic()
+            self.in_flight[client_id] = self.in_flight.get(client_id, 0) + 1
+
+    def end(self, client_id: str) -> None:
+        with self.lock:
+            self.last_request[client_id] = time.monotonic()
+            n = self.in_flight.get(client_id, 1) - 1
+            if n > 0:
+                self.in_flight[client_id] = n
+            else:
+                self.in_flight.pop(client_id, None)
+
+    def expire_lease(self) -> bool:
+        """Release the lease of a silent REST holder; True if it did."""
+        holder = self.service.holder
+        if holder is None or not is_rest_id(holder):
+            return False
+        with self.lock:
+            seen = self.last_request.get(holder, self.started)
+            busy = self.in_flight.get(holder, 0) > 0
+        if busy or time.monotonic() - seen <= self.lease_timeout_s:
+            return False
+        self.service.client_disconnected(holder)
+        self.lease_expiries += 1
+        return True
+
+    def require_holder(self, client_id: str) -> None:
+        """409 naming the holder unless ``client_id`` holds the lease."""
+        if self.service.holder != client_id:
+            raise ApiError(409, "not_holder", f"{client_id} does not hold control", holder=self.service.holder)
+
+    # -- reachability --------------------------------------------------------------------------
+    def workspace(self) -> ToolWorkspace:
+        """The tool's reachable workspace for the current entry and entry cone (cached)."""
+        svc = self.service
+        key = (svc.snapshot().hole_index, svc.settings.entry_cone_deg)
+        ws = self._workspaces.get(key)
+        if ws is None:
+            hole = svc.holes[key[0]]
+            ws = ToolWorkspace(
+                svc.model.snake, svc.model.tool, np.asarray(hole.point_m), np.asarray(hole.axis), math.radians(key[1])
+            )
+            self._workspaces[key] = ws
+        return ws
+
+    # -- paths ---------------------------------------------------------------------------------
+    def remember_path(self, path_id: int, line: Polyline, speed_m_s: float) -> None:
+        """Keep a posted path's geometry (the oldest is forgotten beyond ``PATHS_KEPT``)."""
+        with self.lock:
+            self.paths[path_id] = PathMeta(line, speed_m_s)
+            while len(self.paths) > PATHS_KEPT:
+                del self.paths[next(iter(self.paths))]
+
+    def path_status(self, path_id: int) -> PathStatus:
+        """A path's progress: the loop's outcome once it ended, else the live snapshot (404 if unknown)."""
+        meta = self.paths.get(path_id)
+        if meta is None:
+            raise ApiError(404, "not_found", f"no path with id {path_id} (ids come from POST /paths)", "path.path_id")
+        outcome = self.service.path_outcome(path_id)
+        if outcome is not None:
+            state, fraction = outcome
+        else:
+            snap = self.service.snapshot()
+            if snap.path_id == path_id:
+                fraction = snap.path_progress
+                state = "running" if fraction > 0 else "approaching"
+            else:  # posted, not yet picked up by the loop
+                state, fraction = "approaching", 0.0
+        fraction = min(max(float(fraction), 0.0), 1.0)
+        line = meta.line
+        return PathStatus(
+            id=path_id,
+            index=line.segment_index(fraction * line.length_m),
+            fraction=fraction,
+            state=state,  # type: ignore[arg-type]
+            length_m=line.length_m,
+            speed_m_s=meta.speed_m_s,
+        )
+
+    def fresh_state(self, timeout_s: float = 0.25) -> BaseModel:
+        """The state after the next period (so a command's effect shows), or the latest one."""
+        svc = self.service
+        seq0 = svc.snapshot().seq
+        if svc.running:
+            t_end = time.monotonic() + timeout_s
+            while svc.snapshot().seq <= seq0 + 1 and time.monotonic() < t_end:
+                time.sleep(svc.period_s / 2)
+        return state_out(svc.snapshot())
