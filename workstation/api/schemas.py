@@ -3,8 +3,8 @@
 Every request model forbids unknown fields and non-finite numbers (NaN, ±∞ → 422 naming the
 field); the bounds here are the static ones (those of ``ControllerSettings``); the ones that
 depend on the running state (the reachable workspace of the current entry, the tip speed
-limit in force) are checked by the app. These are the models the recordings will reuse for
-their state rows (``StateOut``).
+limit in force) are checked by the routes. ``StateOut``, the state's JSON shape shared with the
+recordings, is derived from ``Snapshot`` in ``core.state_schema`` and re-exported here.
 """
 
 from __future__ import annotations
