@@ -3,7 +3,8 @@
 Per control period ``k`` (``t_k = k / rate_hz``):
 
 1. the reference ``p_ref(t_k)`` moves at the scenario's tip speed: first along the straight
-   ``approach`` from the docked tip to the path start, then along the path (``track``);
+   ``approach`` from the docked tip to the path start, then along the path (``track``;
+   ``control.reference.PathReference``, as the live loop's paths);
 2. ``Controller.step`` (which knows only the fitted snake model) computes ``q_{k+1}``;
 3. the simulated arm reaches it exactly; the tip is the *plant's* tip at ``q_{k+1}``
    (``snake_physics``), placed by the UR5 DH model;
@@ -18,7 +19,6 @@ import csv
 import json
 import math
 import time
-from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,7 @@ import numpy as np
 
 from workstation.control.controller import Controller, ControllerSettings
 from workstation.control.docking import dock
+from workstation.control.reference import PathReference
 from workstation.control.trajectory import Polyline
 from workstation.control.workspace import ToolWorkspace
 from workstation.core.state import FRAME_COLUMNS
@@ -60,7 +61,7 @@ def dry_run(
     settings: ControllerSettings,
     q0: FloatArray,
     n_frames: int,
-    reference: Callable[[int], tuple[FloatArray, str, float]],
+    reference: PathReference,
     dt: float,
     lag_limit_m: float,
 ) -> tuple[int, float, list[str]] | None:
@@ -73,7 +74,7 @@ def dry_run(
     ctrl = Controller(robot, r, n, settings)
     q = q0.copy()
     for k in range(n_frames):
-        ref, _, _ = reference(k)
+        ref = reference.at(k).point_m
         res = ctrl.step(q, ref, dt)
         if not res.ok:
             return k, float("inf"), [f"solver: {res.message}"]
@@ -119,25 +120,15 @@ def run(
     dt = 1.0 / scenario.rate_hz
     v = scenario.speed_m_s
 
-    tip0 = plant_tip_world(robot, plant, q)
-    approach = Polyline.through(np.vstack([tip0, path[0]]))
     track = Polyline.through(path, closed=scenario.closed)
-    t_approach = approach.length_m / v
-    t_total = t_approach + track.length_m / v
-    n_frames = int(math.ceil(t_total / dt - 1e-9)) + 1
-
-    def reference(k: int) -> tuple[FloatArray, str, float]:
-        t = k * dt
-        if t < t_approach:
-            return approach.at(v * t), "approach", -1.0
-        s = v * (t - t_approach)
-        return track.at(s), "track", s
+    reference = PathReference(plant_tip_world(robot, plant, q), track, v, dt)
+    n_frames = reference.end_period + 1
 
     if not allow_lag:
         lagging = dry_run(robot, r, n, settings, q, n_frames, reference, dt, lag_limit_m)
         if lagging is not None:
             k, lag, binding = lagging
-            ref, phase, s = reference(k)
+            ref, phase, s = reference.at(k)
             where = f"path_m[{_path_index(track, s, len(path))}]" if phase == "track" else "the approach"
             raise SimulationError(
                 f"{where} near ({ref[0]:.4f}, {ref[1]:.4f}, {ref[2]:.4f}) m: the robot cannot follow there "
@@ -148,7 +139,7 @@ def run(
     cols: dict[str, list[Any]] = {c: [] for c in FRAME_COLUMNS}
     for k in range(n_frames):
         t = k * dt
-        ref, phase, _ = reference(k)
+        ref, phase, _ = reference.at(k)
         res = ctrl.step(q, ref, dt)
         q = res.q_next
         tip = plant_tip_world(robot, plant, q)
