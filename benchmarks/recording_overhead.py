@@ -37,13 +37,14 @@ import numpy as np
 
 from workstation.headless.scenario import SEED_SCENARIO, load_scenario
 from workstation.recording.manager import RecordingManager
-from workstation.service.loop_process import ControlProcess, Service
+from workstation.service.loop_process import ControlProcess
+from workstation.service.port import ControlPort
 
 
 class Collector:
     """Polls ``snapshots_since`` every 0.2 s (in every phase) and keeps (seq, t_s, step_us, period_s)."""
 
-    def __init__(self, svc: Service) -> None:
+    def __init__(self, svc: ControlPort) -> None:
         self.svc = svc
         self.rows: list[tuple[int, float, float, float, str]] = []
         self._seq = svc.snapshot().seq
@@ -71,7 +72,7 @@ class Collector:
         return np.array([r[2] for r in rows]), np.array([r[3] for r in rows])
 
 
-def keep_path_running(svc: Service, stop: threading.Event) -> None:
+def keep_path_running(svc: ControlPort, stop: threading.Event) -> None:
     sc = load_scenario(SEED_SCENARIO)
     path = sc.path_array()
     while not stop.wait(0.1):

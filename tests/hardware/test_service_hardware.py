@@ -29,7 +29,9 @@ from tests.hardware.peers import (
 )
 from workstation.core.anatomy import DEFAULT_ANATOMY
 from workstation.hardware.config import load_hardware_config
-from workstation.service.control_service import ControlService, ServiceError, docked_q
+from workstation.service.control_service import ControlService
+from workstation.service.docking import docked_q
+from workstation.service.errors import ServiceError
 from workstation.service.loop_process import ControlProcess
 
 RATE = 500.0

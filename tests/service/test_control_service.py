@@ -14,7 +14,8 @@ import pytest
 from workstation.control.qp import QpStatus
 from workstation.core.anatomy import DEFAULT_ANATOMY
 from workstation.core.state import Mode
-from workstation.service.control_service import ControlService, NotHolderError, ServiceError
+from workstation.service.control_service import ControlService
+from workstation.service.errors import NotHolderError, ServiceError
 
 A = "browser-1"
 B = "browser-2"

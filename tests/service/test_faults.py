@@ -8,7 +8,8 @@ import pytest
 
 from workstation.core.state import Mode
 from workstation.hardware.sim import SimArm, SimCable
-from workstation.service.control_service import ControlService, ServiceError
+from workstation.service.control_service import ControlService
+from workstation.service.errors import ServiceError
 
 A = "browser-1"
 

@@ -24,7 +24,7 @@ from workstation.core.realtime import (
     running_in_vm,
     threads_off_cpu,
 )
-from workstation.service.control_service import docked_q
+from workstation.service.docking import docked_q
 from workstation.service.loop_process import ControlProcess
 
 REPO = Path(__file__).resolve().parents[2]

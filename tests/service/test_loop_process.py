@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from workstation.core.anatomy import DEFAULT_ANATOMY
-from workstation.service.control_service import NotHolderError, ServiceError, docked_q
+from workstation.service.docking import docked_q
+from workstation.service.errors import NotHolderError, ServiceError
 from workstation.service.loop_process import ControlProcess
 
 REPO = Path(__file__).resolve().parents[2]

@@ -65,8 +65,8 @@ from workstation.core.state_schema import state_out
 from workstation.recording import manager as rec_files
 from workstation.recording.manager import ID_PATTERN, RecordingBusyError, RecordingInfo, RecordingManager
 from workstation.recording.reader import RecordingError
-from workstation.service.control_service import NotHolderError, ServiceError
-from workstation.service.loop_process import Service
+from workstation.service.errors import NotHolderError, ServiceError
+from workstation.service.port import ControlPort
 
 API_PREFIX = "/api/v1"
 WEB_STATIC = FsPath(__file__).resolve().parents[2] / "web_static"
@@ -118,7 +118,7 @@ class _PathMeta:
 class _Api:
     """The app's state: the service, the token, REST clients' last requests, path geometry."""
 
-    def __init__(self, service: Service, token: str, lease_timeout_s: float) -> None:
+    def __init__(self, service: ControlPort, token: str, lease_timeout_s: float) -> None:
         if not (math.isfinite(lease_timeout_s) and lease_timeout_s > 0):
             raise ValueError(f"lease_timeout_s must be positive, got {lease_timeout_s}")
         self.service = service
@@ -264,7 +264,7 @@ _MEDIA = {
 
 
 def create_app(
-    service: Service,
+    service: ControlPort,
     token: str,
     lease_timeout_s: float = 5.0,
     scene_port: int | None = None,

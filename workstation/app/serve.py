@@ -24,7 +24,7 @@ from workstation.hardware.config import ConfigError, HardwareConfig, load_hardwa
 from workstation.headless.scenario import SEED_SCENARIO, load_scenario
 from workstation.recording.manager import RecordingManager, default_recordings_dir
 from workstation.scene.viewer import SCENE_HZ
-from workstation.service.control_service import ServiceError
+from workstation.service.errors import ServiceError
 from workstation.service.loop_process import ControlProcess
 
 

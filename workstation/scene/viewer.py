@@ -43,8 +43,8 @@ from workstation.kinematics import urdf_model
 from workstation.kinematics.snake_physics import SnakePlant
 from workstation.scene import meshes
 from workstation.scene.urdf_pose import UrdfPoser, wxyz_from_matrix
-from workstation.service.control_service import ServiceError
-from workstation.service.loop_process import Service
+from workstation.service.errors import ServiceError
+from workstation.service.port import ControlPort
 
 #: Tube cross-section vertices of the snake mesh.
 TUBE_SIDES = 12
@@ -165,7 +165,7 @@ class SceneViewer:
     def __init__(
         self,
         server: viser.ViserServer,
-        service: Service,
+        service: ControlPort,
         scene_hz: float = SCENE_HZ,
         recordings: Any = None,
         lesion_path: LesionPath | None = None,

@@ -1,25 +1,14 @@
-"""The control service: one fixed-rate loop that owns the robot (docs/architecture.md).
+"""The control service: one fixed-rate loop that owns the robot (docs/control-loop.md).
 
-Per period ``k`` (nominal period ``T = 1 / rate_hz``):
+Per period ``T = 1 / rate_hz``: apply the requests other threads posted, ``read()`` the robot
+(a lost link or robot fault disables motion at once), move the reference ``p_ref`` (toward the
+posted goal at most ``v_max · T``, or along a running path: ``control.reference``), step the
+controller while enabled (a failed step holds the last commanded ``q`` and the reference), and
+publish an immutable ``Snapshot``. While disabled the reference follows the model tip, so
+enabling never jumps.
 
-1. apply pending requests posted by other threads (e-stop, enable, new entry, new settings);
-2. ``read()`` the robot (``hardware.RobotIO``: arm + cable drivers): ``q``, the tip, and
-   whether both links are usable — if not while enabled, motion is disabled at once, the drivers
-   are told to hold, and ``Snapshot.fault`` says why (enable is refused until it clears);
-3. move the reference ``p_ref`` toward the goal by at most ``v_max · T`` (the tip speed limit):
-   the goal is the posted target, or the point at arc length ``s`` of a running path
-   (``s`` advances by ``v · T`` once the reference has reached the path);
-4. if motion is enabled and no e-stop is latched: ``Controller.step(q, p_ref, T)``; a solved
-   step is commanded, a failed one holds (the last commanded ``q`` is sent again — no jump, and
-   the arm's servo stream and watchdog stay alive — and the reference does not advance);
-5. publish an immutable ``Snapshot`` (atomic reference swap; readers never block the loop).
-
-While disabled the reference follows the measured (model) tip, so enabling never jumps.
-
-Threading: the loop thread is the only caller of the driver and the controller. Other threads
-call the public methods, which take a short lock to post requests; the loop takes the same lock
-once per period to copy them. Commands that move the robot need the control lease
-(``take_control``); ``estop`` is open to every client.
+Threading: the loop thread alone calls the drivers and the controller; the public methods (the
+``port.ControlPort`` contract) post requests under a short lock the loop takes once per period.
 """
 
 from __future__ import annotations
@@ -30,12 +19,11 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from functools import lru_cache
 
 import numpy as np
 
 from workstation.control.controller import Controller, ControllerSettings
-from workstation.control.docking import dock
+from workstation.control.reference import PathReference, toward
 from workstation.control.trajectory import Polyline
 from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy
 from workstation.core.realtime import try_fifo
@@ -45,51 +33,26 @@ from workstation.hardware.robot_io import RobotIO
 from workstation.hardware.sim import SimArm, SimCable
 from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake import load_default
-
-#: Default straight shaft beyond the screw hole at docking [m] (the seed scenario's 4 cm).
-DEFAULT_INSERTION_M = 0.04
-
-
-class ServiceError(RuntimeError):
-    """A request the service refuses; the message says why (shown to the operator)."""
-
-
-class NotHolderError(ServiceError):
-    """The caller does not hold the control lease."""
-
+from workstation.service.docking import DEFAULT_INSERTION_M, docked_q
+from workstation.service.errors import ServiceError, checked_rate
+from workstation.service.lease import ControlLease
 
 #: Snapshots kept for ``snapshots_since`` (8 s at 500 Hz).
 HISTORY_LEN = 4096
 
 
-def checked_rate(rate_hz: float) -> float:
-    """The loop rate [Hz] if it is usable (1..1000 Hz), else ``ServiceError``."""
-    if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1000.0):
-        raise ServiceError(f"rate must be in [1, 1000] Hz, got {rate_hz}")
-    return float(rate_hz)
-
-
-@lru_cache(maxsize=16)
-def _dock_cached(hole_index: int, insertion_m: float, anatomy: Anatomy) -> tuple[float, ...]:
-    robot = RobotModel(load_default())
-    h = anatomy.holes()[hole_index]
-    return tuple(dock(robot, np.asarray(h.point_m), np.asarray(h.axis), insertion_m).q.tolist())
-
-
-def docked_q(
-    hole_index: int, insertion_m: float = DEFAULT_INSERTION_M, anatomy: Anatomy = DEFAULT_ANATOMY
-) -> FloatArray:
-    """Docked configuration for a screw hole (numeric IK, ~3.5 s; cached per process). Shape (7,)."""
-    return np.array(_dock_cached(hole_index, insertion_m, anatomy))
-
-
 @dataclass
 class _Path:
+    """A posted path; the loop starts its reference (from its own) at the first enabled period."""
+
     line: Polyline
     speed_m_s: float
     id: int = 0
-    s_m: float = 0.0
-    reached_start: bool = False
+    reference: PathReference | None = None
+
+    @property
+    def progress(self) -> float:
+        return 0.0 if self.reference is None else self.reference.progress
 
 
 class ControlService:
@@ -160,7 +123,7 @@ class ControlService:
 
         self._lock = threading.Lock()
         # Requests (written under the lock by any thread, consumed by the loop).
-        self._holder: str | None = None
+        self._lease = ControlLease()
         self._enabled = False
         self._estop = False
         self._goal: FloatArray | None = None
@@ -209,7 +172,7 @@ class ControlService:
 
     @property
     def holder(self) -> str | None:
-        return self._holder
+        return self._lease.holder
 
     @property
     def settings(self) -> ControllerSettings:
@@ -219,24 +182,22 @@ class ControlService:
     def take_control(self, client_id: str) -> None:
         """Take the control lease; raises ``NotHolderError`` if another client holds it."""
         with self._lock:
-            if self._holder is not None and self._holder != client_id:
-                raise NotHolderError(f"control is held by {self._holder}")
-            self._holder = client_id
+            self._lease.take(client_id)
 
     def release_control(self, client_id: str) -> None:
         """Give the lease back; motion is disabled and a running path stops."""
         with self._lock:
-            self._require(client_id)
-            self._release_locked()
+            self._lease.release(client_id)
+            self._stop_motion_locked()
 
     def client_disconnected(self, client_id: str) -> None:
         """A client went away: if it held control, release it and stop motion."""
         with self._lock:
-            if self._holder == client_id:
-                self._release_locked()
+            if self._lease.client_disconnected(client_id):
+                self._stop_motion_locked()
 
-    def _release_locked(self) -> None:
-        self._holder = None
+    def _stop_motion_locked(self) -> None:
+        """Disable motion and forget the path and the goal (under the lock)."""
         self._enabled = False
         self._drop_path_locked()
         self._goal = None
@@ -246,7 +207,7 @@ class ControlService:
         path = self._path
         if path is None:
             return
-        fraction = 1.0 if outcome == "done" else (path.s_m / path.line.length_m if path.line.length_m > 0 else 0.0)
+        fraction = 1.0 if outcome == "done" else path.progress
         self._path_ended[path.id] = (outcome, fraction)
         while len(self._path_ended) > 256:  # bounded: the oldest outcomes go first
             del self._path_ended[next(iter(self._path_ended))]
@@ -258,18 +219,13 @@ class ControlService:
         with self._lock:
             return self._path_ended.get(path_id)
 
-    def _require(self, client_id: str) -> None:
-        if self._holder != client_id:
-            who = "nobody" if self._holder is None else self._holder
-            raise NotHolderError(f"{client_id} does not hold control (held by {who}); take control first")
-
     # ---------------------------------------------------------------- motion ------------------
     def enable(self, client_id: str) -> None:
         """Enable motion (the holder only). Refused, with the reason, while the e-stop is latched,
         while a link or the robot forbids motion (``Robot.motion_refusal``: lost link, protective
         stop, drive fault, measured joints off the model), or when the shaft is not in the hole."""
         with self._lock:
-            self._require(client_id)
+            self._lease.require(client_id)
             if self._estop:
                 raise ServiceError("e-stop is latched: reset it first")
         why = self.robot_io.motion_refusal(self._q_cmd)
@@ -284,7 +240,7 @@ class ControlService:
                 f"(ε = {self._settings.eps_m * 1e3:.2f} mm): the tool is not docked"
             )
         with self._lock:
-            self._require(client_id)
+            self._lease.require(client_id)
             if self._estop:
                 raise ServiceError("e-stop is latched: reset it first")
             self._enabled = True
@@ -292,25 +248,21 @@ class ControlService:
     def disable(self, client_id: str) -> None:
         """Disable motion (the holder only): the robot stops where it is."""
         with self._lock:
-            self._require(client_id)
-            self._enabled = False
-            self._drop_path_locked()
-            self._goal = None
+            self._lease.require(client_id)
+            self._stop_motion_locked()
 
     def estop(self, client_id: str | None = None) -> None:
         """Stop at once and latch (anyone may press it): disables motion and drops targets/paths."""
         with self._lock:
             self._estop = True
-            self._enabled = False
-            self._drop_path_locked()
-            self._goal = None
+            self._stop_motion_locked()
             self.estop_by = client_id
 
     def reset_estop(self, client_id: str) -> None:
         """Clear the e-stop latch and try to clear driver faults (the holder only; may block while a
         lost link reconnects); motion stays disabled until ``enable``."""
         with self._lock:
-            self._require(client_id)
+            self._lease.require(client_id)
             self._estop = False
         if self.robot_io.read().fault:
             self.robot_io.reset()
@@ -321,7 +273,7 @@ class ControlService:
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ServiceError(f"target must be 3 finite numbers [m], got {target_m}")
         with self._lock:
-            self._require(client_id)
+            self._lease.require(client_id)
             self._goal = p.copy()
             self._drop_path_locked()
 
@@ -347,7 +299,7 @@ class ControlService:
         except ValueError as exc:
             raise ServiceError(str(exc)) from None
         with self._lock:
-            self._require(client_id)
+            self._lease.require(client_id)
             self._drop_path_locked()
             self._path_seq += 1
             self._path = _Path(line, min(v, vmax), self._path_seq)
@@ -357,7 +309,7 @@ class ControlService:
     def stop_path(self, client_id: str) -> None:
         """Stop a running path; the reference stays where it is."""
         with self._lock:
-            self._require(client_id)
+            self._lease.require(client_id)
             self._drop_path_locked()
             self._goal = None
 
@@ -370,7 +322,7 @@ class ControlService:
         """
         self._check_hole(hole_index)
         with self._lock:
-            self._require(client_id)
+            self._lease.require(client_id)
             if self._enabled:
                 raise ServiceError("disable motion before re-docking")
         if self.hardware:
@@ -380,7 +332,7 @@ class ControlService:
             )
         q = docked_q(hole_index, self.insertion_m, self.anatomy)
         with self._lock:
-            self._require(client_id)
+            self._lease.require(client_id)
             if self._enabled:
                 raise ServiceError("disable motion before re-docking")
             self._pending_entry = (hole_index, q)
@@ -394,7 +346,7 @@ class ControlService:
         the loop at the next period boundary. Returns the new settings.
         """
         with self._lock:
-            self._require(client_id)
+            self._lease.require(client_id)
         try:
             new = replace(self._settings, **changes)  # type: ignore[arg-type]
         except (ValueError, TypeError) as exc:
@@ -455,9 +407,7 @@ class ControlService:
         q = np.array(st.q)
         if st.fault and enabled:  # a link or the robot forbids motion: stop commanding at once
             with self._lock:
-                self._enabled = False
-                self._drop_path_locked("stopped")
-                self._goal = None
+                self._stop_motion_locked()
             enabled = False
         self._fault = st.fault
         if self._was_enabled and not enabled:
@@ -471,18 +421,23 @@ class ControlService:
             self._ref = self.model.evaluate(q).p_tip.copy()
             target = self._ref.copy() if goal is None else goal
         else:
-            ref_next, target, path_state, path_done = self._advance_reference(goal, path, vmax, dt)
+            path_ref = None
+            if path is not None:
+                if path.reference is None:  # the path starts from where the reference is now
+                    path.reference = PathReference(self._ref, path.line, path.speed_m_s, dt)
+                path_ref = path.reference
+            ref_next, target = self._next_reference(goal, path_ref, vmax, dt)
             mode = Mode.PATH if path is not None else (Mode.IDLE if goal is None else Mode.TRACKING)
             res = self.controller.step(q, ref_next, dt)
             if res.ok:
                 self._ref = ref_next
-                if path is not None:
-                    path.s_m, path.reached_start = path_state
+                if path_ref is not None:
+                    path_ref.advance()
                 self.robot_io.command(res.q_next)
                 self._q_cmd = np.array(res.q_next)
                 st = self.robot_io.read()
                 q = np.array(st.q)
-                if path_done:
+                if path_ref is not None and path_ref.done:
                     with self._lock:
                         if self._path is path:
                             self._drop_path_locked("done")
@@ -516,24 +471,19 @@ class ControlService:
             fn(snap)
         return snap
 
-    def _advance_reference(
-        self, goal: FloatArray | None, path: _Path | None, vmax: float, dt: float
-    ) -> tuple[FloatArray, FloatArray, tuple[float, bool], bool]:
-        """Next reference (moved ≤ v·dt), the goal it moves toward, the path's next
-        ``(s_m, reached_start)`` (applied only if the step succeeds), and whether the path ends."""
+    def _next_reference(
+        self, goal: FloatArray | None, path: PathReference | None, vmax: float, dt: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """The next reference and the goal it moves toward (a path's first point while approaching it).
+
+        Goal following moves at most ``vmax · dt``; a path gives its next period's point
+        (``PathReference.next_point``; the caller advances it only after a solved step)."""
         ref = self._ref
         if path is None:
             g = ref if goal is None else goal
-            return _toward(ref, g, vmax * dt), g, (0.0, False), False
-        v = path.speed_m_s
-        s, reached = path.s_m, path.reached_start
-        if not reached:
-            g = path.line.at(0.0)
-            nxt = _toward(ref, g, v * dt)
-            return nxt, g, (s, bool(np.linalg.norm(nxt - g) < 1e-12)), False
-        s = min(s + v * dt, path.line.length_m)
-        g = path.line.at(s)
-        return g, g, (s, True), s >= path.line.length_m
+            return toward(ref, g, vmax * dt), g
+        pt = path.next_point()
+        return pt.point_m, (path.line.at(0.0) if pt.phase == "approach" else pt.point_m)
 
     def _make_snapshot(
         self,
@@ -551,9 +501,7 @@ class ControlService:
     ) -> Snapshot:
         hole = self.holes[self._hole_index]
         periods = self._periods
-        progress = 0.0
-        if path is not None and path.line.length_m > 0:
-            progress = path.s_m / path.line.length_m
+        progress = 0.0 if path is None else path.progress
         ref = self._ref
         seq = self._seq
         self._seq += 1
@@ -582,7 +530,7 @@ class ControlService:
             mode=mode.value,
             enabled=self._enabled,
             estop=self._estop,
-            holder=self._holder,
+            holder=self._lease.holder,
             hole_index=self._hole_index,
             path_progress=progress,
             tip_speed_m_s=self._settings.tip_speed_max_m_s,
@@ -648,12 +596,3 @@ class ControlService:
                 time.sleep(rest)
             while time.perf_counter() < deadline:
                 pass
-
-
-def _toward(p: FloatArray, goal: FloatArray, max_step_m: float) -> FloatArray:
-    """``p`` moved toward ``goal`` by at most ``max_step_m`` [m]."""
-    d = goal - p
-    n = float(np.linalg.norm(d))
-    if n <= max_step_m:
-        return np.array(goal, dtype=float)
-    return p + d * (max_step_m / n)

@@ -1,24 +1,12 @@
 """The control loop in its own process, and the proxy the scene and the API talk to.
 
-Python threads cannot hold a 500 Hz loop to a fraction of a millisecond while the same
-interpreter serves viser and the API (the GIL: a busy scene thread delays the loop by up to its
-switch interval). So ``workstation serve`` runs ``ControlService`` in a child process (spawned)
-and gives the rest of the workstation a ``ControlProcess`` with the same public methods:
-
-- **Requests** (take control, enable, targets, paths, settings, re-dock, ...) are synchronous
-  calls over a pipe, served by a request thread in the child; they only post to the service
-  under its lock, as before. Errors come back as the same ``ServiceError`` / ``NotHolderError``.
-- **State** comes back through shared memory (``SnapshotRing``): the loop writes one record per
-  period, readers copy it out without locks; ``snapshot()`` and ``snapshots_since()`` read it.
-- **E-stop** raises a flag in the shared memory first (the loop latches it at the start of its
-  next period, even if the pipe is busy), then makes the call (to record who pressed it).
-- **Lost parent**: the child latches the e-stop, stops commanding and exits when the pipe closes
-  or its parent process changes. **Lost child**: calls raise ``ServiceError`` and
-  ``snapshot()`` reports mode "estop" with the reason in ``fault``.
-- **Scheduling**: the child's loop thread asks for ``SCHED_FIFO`` (``fifo_priority``); if the OS
-  refuses, it runs at normal priority; ``scheduling`` says which. ``loop_cpu`` pins the child to
-  one CPU and ``idle_poll`` keeps that CPU from idling (for VMs, whose idle vCPUs wake late for
-  the loop's timer; see ``service/loop_cpu.py``).
+``workstation serve`` runs ``ControlService`` in a spawned child process, away from the GIL of
+the scene and the API, and gives the rest of the workstation a ``ControlProcess``: the same
+contract (``port.ControlPort``). Requests are synchronous calls over a pipe, served by a request
+thread in the child (the same errors come back); the state comes back through shared memory
+(``SnapshotRing``, one record per period); the e-stop raises a shared flag first, so it acts
+even while the pipe is busy. A lost parent makes the child latch the e-stop and exit; a lost
+child makes calls fail and ``snapshot()`` report mode "estop". Details: docs/control-loop.md.
 """
 
 from __future__ import annotations
@@ -47,40 +35,21 @@ from workstation.hardware.config import HardwareConfig
 from workstation.hardware.robot_io import RobotIO
 from workstation.kinematics.coupled import RobotModel
 from workstation.kinematics.snake import load_default
-from workstation.service.control_service import (
-    DEFAULT_INSERTION_M,
-    ControlService,
-    NotHolderError,
-    ServiceError,
-    checked_rate,
-)
+from workstation.service.control_service import ControlService
+from workstation.service.docking import DEFAULT_INSERTION_M
+from workstation.service.errors import NotHolderError, ServiceError, checked_rate
+from workstation.service.port import ControlPort, request_names
 from workstation.service.snapshot_ring import RING_LEN, SnapshotRing, buffer_bytes
 
-#: Requests the child serves (the service's public methods that post to the loop).
-REQUESTS = frozenset(
-    {
-        "take_control",
-        "release_control",
-        "client_disconnected",
-        "enable",
-        "disable",
-        "estop",
-        "reset_estop",
-        "set_target",
-        "run_path",
-        "stop_path",
-        "redock",
-        "update_settings",
-        "path_outcome",
-    }
-)
+#: Requests the child serves: the contract's requests (``port.ControlRequests``).
+REQUESTS = request_names()
 #: A snapshot older than this is reported as a stalled loop [s].
 STALL_S = 0.25
 _ERRORS: dict[str, type[ServiceError]] = {"NotHolderError": NotHolderError, "ServiceError": ServiceError}
 
 
 class ControlProcess:
-    """Runs ``ControlService`` in a child process; same public methods as the service.
+    """Runs ``ControlService`` in a child process; the same contract (``port.ControlPort``).
 
     Args:
         rate_hz, anatomy, hole_index, insertion_m, settings, q0: as for ``ControlService``
@@ -343,8 +312,9 @@ class ControlProcess:
         return None if out is None else (str(out[0]), float(out[1]))
 
 
-#: Either form of the service: the loop on a thread (tests) or in its own process (``serve``).
-Service = ControlService | ControlProcess
+def _both_keep_the_contract(thread: ControlService, process: ControlProcess) -> tuple[ControlPort, ControlPort]:
+    """Never called: mypy checks that both forms of the loop satisfy ``ControlPort``."""
+    return thread, process
 
 
 def _child_main(
@@ -389,9 +359,8 @@ def _child_main(
             svc.estop("control link lost")
 
     svc.add_pre_tick(pre_tick)
-    # A full garbage collection walks every object (~80 000 after start-up: ~20 ms, a stall of
-    # ten 500 Hz periods). Freezing the start-up heap leaves the collector only what the loop
-    # allocates since (µs).
+    # A full garbage collection walks every object, a stall of many periods after start-up;
+    # freezing the start-up heap leaves the collector only what the loop allocates since.
     gc.collect()
     gc.freeze()
     svc.start(fifo_priority)
@@ -452,8 +421,7 @@ def _hardware_robot(cfg: HardwareConfig) -> RobotIO:
 
 
 #: Requests that compute or wait for milliseconds to seconds (docking IK, building a controller,
-#: reconnecting a lost link on reset): served at
-#: normal priority so they cannot starve other programs.
+#: reconnecting a lost link on reset): served at normal priority so they cannot starve other programs.
 _HEAVY = frozenset({"redock", "update_settings", "reset_estop"})
 
 

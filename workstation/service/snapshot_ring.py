@@ -1,9 +1,8 @@
 """Snapshots across processes: a ring of fixed-size records in shared memory, plus the e-stop flag.
 
-The control process (the only writer) appends one record per period; any number of readers in
-the workstation process copy records out without locks and without ever blocking the writer.
-
-Layout of the shared buffer (``multiprocessing`` ``RawArray``, handed to the child at spawn)::
+The control process (the only writer) appends one record per period; readers in the workstation
+process copy records out without locks, never blocking the writer. The shared buffer (a
+``multiprocessing`` ``RawArray``, handed to the child at spawn)::
 
     header  int64[4]:  [0] count of records written   [1] e-stop request flag   [2..3] spare
     seqs    int64[N]:  seq of the record in each slot (−1 while it is being written)
@@ -102,7 +101,7 @@ class SnapshotRing:
 
     # ------------------------------------------------------------ writer (control process) -------
     def write(self, snap: Snapshot) -> None:
-        """Append ``snap`` as record ``snap.seq`` (must be ``count``; ~10 µs)."""
+        """Append ``snap`` as record ``snap.seq`` (must be ``count``)."""
         k = snap.seq
         i = k % self.n
         self._seqs[i] = -1
