@@ -18,7 +18,7 @@ from workstation.api.context import ApiContext
 from workstation.api.errors import add_error_handlers
 from workstation.api.routes import config, control, entries, motion, pages, recordings, state
 from workstation.recording.manager import RecordingManager
-from workstation.service.loop_process import Service
+from workstation.service.port import ControlPort
 
 API_DESCRIPTION = """The REST and WebSocket API (FastAPI), one more target source and state reader of the service.
 
@@ -55,7 +55,7 @@ def _watch_leases(ctx: ApiContext, stop: threading.Event) -> None:
 
 
 def create_app(
-    service: Service,
+    service: ControlPort,
     token: str,
     lease_timeout_s: float = 5.0,
     scene_port: int | None = None,

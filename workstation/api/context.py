@@ -24,7 +24,7 @@ from workstation.control.trajectory import Polyline
 from workstation.control.workspace import ToolWorkspace
 from workstation.core.state_schema import state_out
 from workstation.recording.manager import RecordingManager
-from workstation.service.loop_process import Service
+from workstation.service.port import ControlPort
 
 #: Paths whose geometry the API remembers for ``GET /paths/{id}``.
 PATHS_KEPT = 256
@@ -57,7 +57,7 @@ class ApiContext:
 
     def __init__(
         self,
-        service: Service,
+        service: ControlPort,
         token: str,
         lease_timeout_s: float,
         recordings: RecordingManager | None = None,

@@ -16,8 +16,8 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from workstation.api.schemas import ErrorOut
-from workstation.service.control_service import NotHolderError, ServiceError
-from workstation.service.loop_process import Service
+from workstation.service.errors import NotHolderError, ServiceError
+from workstation.service.port import ControlPort
 
 #: Validation errors listed in one 422 message.
 ERRORS_LISTED = 5
@@ -53,7 +53,7 @@ def _loc(loc: Sequence[int | str]) -> str:
     return out
 
 
-def add_error_handlers(app: FastAPI, service: Service) -> None:
+def add_error_handlers(app: FastAPI, service: ControlPort) -> None:
     """Answer ``ApiError``, validation, HTTP and service errors with an ``ErrorOut`` body."""
 
     @app.exception_handler(ApiError)
