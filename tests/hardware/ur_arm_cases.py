@@ -1,6 +1,6 @@
 """The ur_rtde arm driver against the UR peer over real loopback sockets, and its pure parts.
 
-Every peer is a subprocess on its own 127.0.51.N (see conftest). Timing bounds are in control
+Every peer is a subprocess on its own 127.0.51.N (``tests/peers/ur_process.py``). Timing bounds are in control
 periods; waits are bounded polls, never sleeps standing in for an assertion.
 """
 

@@ -1,0 +1,3 @@
+"""Fixtures for the peer tests: ``ur_peers`` starts UR peers as subprocesses."""
+
+from tests.peers.ur_process import ur_peers  # noqa: F401  (a fixture)
