@@ -15,7 +15,7 @@ too. Prints:
   joints are at it, in periods (the peer applies the newest target at each tick); per peer tick,
   how many commands its joints are behind the newest one sent; commands never applied.
 
-Targets (issue 5): p99 period error ≤ 0.5 ms, 0 missed commands seen by the peer, the peer's
+Targets: p99 period error ≤ 0.5 ms, 0 missed commands seen by the peer, the peer's
 trajectory within one period of the commanded one.
 Run: ``python benchmarks/servoj_stream.py [--seconds 60] [--rate 500]``.
 """
@@ -53,7 +53,8 @@ from workstation.core.realtime import (  # noqa: E402
     scheduled,
 )
 from workstation.hardware.base import LinkState  # noqa: E402
-from workstation.hardware.ur_arm import UrArmConfig, UrRtdeArm  # noqa: E402
+from workstation.hardware.ur_arm import UrRtdeArm  # noqa: E402
+from workstation.hardware.ur_arm_config import UrArmConfig  # noqa: E402
 
 Q0 = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 AMP_RAD = 0.2

@@ -1,4 +1,4 @@
-"""``ur_arm._HangupWatch``: a closed TCP peer reads as hung up at once; a live one, a file or a
+"""``ur_link.HangupWatch``: a closed TCP peer reads as hung up at once; a live one, a file or a
 closed fd do not (no false fault)."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import socket
 import time
 from pathlib import Path
 
-from workstation.hardware.ur_arm import _HangupWatch
+from workstation.hardware.ur_link import HangupWatch
 
 
 def _pair() -> tuple[socket.socket, socket.socket]:
@@ -32,14 +32,14 @@ def test_a_peer_that_closes_is_seen_and_a_live_one_is_not() -> None:
     client, peer = _pair()
     live_client, live_peer = _pair()
     try:
-        watch = _HangupWatch([client.fileno(), live_client.fileno()])
+        watch = HangupWatch([client.fileno(), live_client.fileno()])
         assert not watch.hung_up()
         peer.sendall(b"data")  # unread data is not a hang-up
         assert _soon(lambda: client.recv(4, socket.MSG_PEEK) == b"data")
         assert not watch.hung_up()
         peer.close()  # the robot's side goes (FIN)
         assert _soon(watch.hung_up)
-        assert not _HangupWatch([live_client.fileno()]).hung_up()
+        assert not HangupWatch([live_client.fileno()]).hung_up()
     finally:
         for s in (client, live_client, live_peer):
             s.close()
@@ -50,7 +50,7 @@ def test_a_reset_connection_is_seen() -> None:
     try:
         peer.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")
         peer.close()  # RST, as when the process is killed with unread data or linger 0
-        watch = _HangupWatch([client.fileno()])
+        watch = HangupWatch([client.fileno()])
         assert _soon(watch.hung_up)
     finally:
         client.close()
@@ -61,7 +61,7 @@ def test_a_file_or_a_closed_fd_is_not_a_hang_up(tmp_path: Path) -> None:
     closed = os.open(tmp_path / "g", os.O_CREAT | os.O_RDWR)
     os.close(closed)
     try:
-        assert not _HangupWatch([fd, closed]).hung_up()
-        assert not _HangupWatch([]).hung_up()
+        assert not HangupWatch([fd, closed]).hung_up()
+        assert not HangupWatch([]).hung_up()
     finally:
         os.close(fd)

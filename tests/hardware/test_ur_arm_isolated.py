@@ -1,7 +1,7 @@
 """The ur_rtde driver tests (``ur_arm_cases.py``), run in a pytest subprocess.
 
-ur_rtde 1.6.5 has been seen to crash the interpreter (SIGSEGV inside the library) when its
-controller disappears mid-stream; in the workstation the driver lives in the control process,
+ur_rtde 1.6.5 can crash the interpreter (SIGSEGV inside the library) when its controller
+disappears mid-stream; in the workstation the driver lives in the control process,
 whose death the workstation reports, but here a crash would take the whole test session down
 with it. So the cases run in a child pytest: their failures fail this test with the child's
 report, and a crash of the library is reported as such, rerunning the cases once to tell a

@@ -17,13 +17,14 @@ import numpy as np
 import pytest
 
 from workstation.hardware.base import ArmState, LinkState
-from workstation.hardware.ur_arm import UrArmConfig, UrRtdeArm, enable_refusal
+from workstation.hardware.ur_arm import UrRtdeArm, enable_refusal
+from workstation.hardware.ur_arm_config import UrArmConfig
 
-# The tests run on shared, often overloaded machines (2 cores, load 4–9 seen), where a
-# normal-priority thread can stall for tens of ms. So: ur_rtde's receive threads under SCHED_FIFO
-# where permitted, and the tests that are not about timing use a tolerant staleness bound and
-# a slow robot watchdog, so that what they check is not masked by the machine's stalls. The
-# timing tests (peer killed, silent peer, watchdog) set the bounds they check explicitly.
+# The tests run on shared, often overloaded machines, where a normal-priority thread can stall
+# for many control periods. So: ur_rtde's receive threads under SCHED_FIFO where permitted, and
+# the tests that are not about timing use a tolerant staleness bound and a slow robot watchdog,
+# so that what they check is not masked by the machine's stalls. The timing tests (peer killed,
+# silent peer, watchdog) set the bounds they check explicitly.
 TOLERANT: dict[str, Any] = {"rt_priority": 10, "stale_periods": 50, "watchdog_min_hz": 2.0}
 Q0 = (0.1, -1.4, 1.3, -1.2, -1.5, 0.2)
 Q0_ARG = ",".join(map(str, Q0))

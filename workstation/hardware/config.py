@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from workstation.hardware.cable_canopen import CableConfig
-from workstation.hardware.ur_arm import UrArmConfig
+from workstation.hardware.ur_arm_config import UrArmConfig
 
 
 class ConfigError(ValueError):

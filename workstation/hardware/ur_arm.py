@@ -1,60 +1,24 @@
 """The UR5 arm over RTDE with ur_rtde 1.6.5 (pinned: the control script's register protocol is internal to it).
 
 ``UrRtdeArm`` implements ``ArmDriver``: ``RTDEReceiveInterface`` for the measured state,
-``RTDEControlInterface`` for servoJ streaming, and a ``DashboardClient`` for the version check and
-for unlocking a protective stop. Frames and units: joint space only, ``q`` [rad], shape (6,), in
-the UR's own joint order and zero (base, shoulder, elbow, wrist 1–3).
+``RTDEControlInterface`` for servoJ streaming (one target per control period) and a
+``DashboardClient`` for the version check and for unlocking a protective stop. Joint space only:
+``q`` [rad], shape (6,), in the UR's own joint order and zero (base, shoulder, elbow, wrist 1–3).
 
-Construct it in the control process (or a dedicated driver process), never on a thread that
-serves the UI: ur_rtde's constructors and its blocking calls (``connect``, ``reset``, ``hold``,
-``close``) hold the Python GIL while they wait on the network.
-
-Flags passed to ``RTDEControlInterface`` (ur_rtde 1.6.5): ``FLAG_UPLOAD_SCRIPT`` — ur_rtde
-uploads its own control script to port 30003 and waits (≤ 5 s) until it runs, so ``connect()``
-leaves a usable link; ``FLAG_NO_EXT_FT`` — leave out the external force/torque input recipe (we
-do not use it, and claiming ``external_force_torque`` would fail with ``IN_USE`` when another RTDE
-client, e.g. a sensor URCap, owns it). Deliberately *not* set: ``FLAG_DISABLE_REMOTE_CONTROL_CHECK``
-(on e-Series ≥ 5.6 the constructor then refuses a robot whose pendant is in local mode — we want
-that refusal), ``FLAG_NO_WAIT``, ``FLAG_USE_EXT_UR_CAP``, ``FLAG_CUSTOM_SCRIPT``,
-``FLAG_UPPER_RANGE_REGISTERS`` (registers 0–23 are used), ``FLAG_VERBOSE``.
-
-Link health (``state()``): FAULT when either interface reports a lost connection (a closed TCP
-connection shows within about one period), or when no new RTDE package has arrived for
-``stale_periods`` control periods. The arrival time of the latest package is estimated from the
-controller's ``timestamp`` [s] plus the smallest observed offset ``monotonic() − timestamp``
-(allowed to grow by ``OFFSET_DRIFT`` s/s for clock drift), so it does not depend on how often
-``state()`` is polled. ``stamp_s`` of the returned state is that estimate.
-
-TCP_NODELAY: ur_rtde 1.6.5 leaves Nagle's algorithm on for its RTDE sockets, so a servoJ
-package waits in the kernel until the controller's next data package acknowledges the previous
-one — up to one period of extra latency (measured against the peer: send → arrival median
-1.8 ms at 500 Hz with Nagle, 0.3 ms without). ``connect()`` therefore sets TCP_NODELAY on the
-process's TCP sockets connected to the controller's port 30004 (found through /proc/self/fd:
-Linux only; elsewhere ``nodelay_sockets`` stays 0 and the latency remains).
-
-Measured against the peer (``workstation peers ur``, loopback, busy 2-core machine):
-``command()`` costs ~60 µs median, ~170 µs p99 (with TCP_NODELAY the kernel delivers the package
-to the local peer inside ``send``; ~35 µs without). After the peer dies, ``isConnected()`` turns
-False within about a period, while ur_rtde's ``servoJ`` would try to reconnect inside the call
-(blocking, holding the GIL) and afterwards returns True on a dead link — so ``command()`` checks
-``isConnected()`` first and never trusts ``servoJ``'s return value alone. The window between the
-peer's death and ur_rtde noticing is closed from the socket side: ``command()`` and ``state()``
-first poll ur_rtde's two RTDE sockets for a hang-up (``_HangupWatch``, ~1 µs). Without that, a
-servoJ sent in the window reconnected inside the call; once (a loaded CI machine) that blocked the
-control loop for more than 5 s. What is left is a death between the poll and the send
-(microseconds).
+Construct it in the control process, never on a thread that serves the UI: ur_rtde's
+constructors and blocking calls hold the GIL while they wait on the network. ``command()`` and
+``state()`` never raise: a lost link, a stale stream, a refused servoJ or a robot that is not
+running latches FAULT with the reason, which ``reset()`` tries to clear. Why it polls ur_rtde's
+sockets for a hang-up, sets TCP_NODELAY, never kicks the watchdog while streaming, and how it
+dates the state: docs/ur-driver.md.
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
 import os
-import select
-import socket
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -62,127 +26,25 @@ import numpy as np
 from workstation.core.realtime import scheduled
 from workstation.core.types import FloatArray
 from workstation.hardware.base import ArmState, LinkState
-
-RTDE_PORT = 30004
-DASHBOARD_PORT = 29999
-SCRIPT_PORT = 30003
+from workstation.hardware.ur_arm_config import UrArmConfig
+from workstation.hardware.ur_link import HangupWatch, probe, set_tcp_nodelay
+from workstation.hardware.ur_protocol import (
+    DASHBOARD_PORT,
+    RTDE_PORT,
+    RUNTIME_STATES,
+    SCRIPT_PORT,
+    robot_mode_name,
+    safety_mode_name,
+)
 
 OFFSET_DRIFT = 1e-4
 """How fast the estimated clock offset may grow [s/s] (covers 100 ppm of controller clock drift)."""
 
-ROBOT_MODES = {
-    -1: "no_controller",
-    0: "disconnected",
-    1: "confirm_safety",
-    2: "booting",
-    3: "power_off",
-    4: "power_on",
-    5: "idle",
-    6: "backdrive",
-    7: "running",
-    8: "updating_firmware",
-}
-"""RTDE ``robot_mode`` codes → names."""
-
-SAFETY_MODES = {
-    1: "normal",
-    2: "reduced",
-    3: "protective_stop",
-    4: "recovery",
-    5: "safeguard_stop",
-    6: "system_emergency_stop",
-    7: "robot_emergency_stop",
-    8: "violation",
-    9: "fault",
-    10: "validate_joint_id",
-    11: "undefined_safety_mode",
-    12: "automatic_mode_safeguard_stop",
-    13: "system_three_position_enabling_stop",
-}
-"""RTDE ``safety_mode`` codes → names."""
-
-RUNTIME_STATES = {0: "stopping", 1: "stopped", 2: "playing", 3: "pausing", 4: "paused", 5: "resuming"}
-"""RTDE ``runtime_state`` codes → names."""
-
 RECEIVE_VARIABLES = ["timestamp", "actual_q", "robot_mode", "safety_mode", "runtime_state"]
 """The fields the receive interface asks for (a short recipe: less to parse at 500 Hz)."""
 
-
-def robot_mode_name(code: int) -> str:
-    """Name of an RTDE ``robot_mode`` code (``"unknown_N"`` if not listed)."""
-    return ROBOT_MODES.get(int(code), f"unknown_{int(code)}")
-
-
 #: How a fault caused by a refused servoJ starts (its cause may be named later: ``state``).
 _REFUSED = "the robot refused servoJ"
-
-
-def safety_mode_name(code: int) -> str:
-    """Name of an RTDE ``safety_mode`` code (``"unknown_N"`` if not listed)."""
-    return SAFETY_MODES.get(int(code), f"unknown_{int(code)}")
-
-
-@dataclass(frozen=True, slots=True)
-class UrArmConfig:
-    """Settings of the ur_rtde arm driver.
-
-    Attributes:
-        host: the controller's address (IPv4 or name).
-        rate_hz: control rate [Hz]: 125 (CB3) or 500 (e-Series only). ``dt`` of servoJ = 1 / rate.
-        lookahead_time_s: servoJ lookahead time [s], in [0.03, 0.2] (smooths the trajectory; adds lag).
-        gain: servoJ proportional gain, in [100, 2000].
-        watchdog_min_hz: the robot-side RTDE watchdog's minimum input rate [Hz]: the controller stops
-            the control script (and so the arm) when no input arrives for 1 / watchdog_min_hz [s].
-            In (0, rate_hz]. While the link is READY (not streaming) the driver's keep-alive thread
-            kicks it every two periods; while MOVING only ``command()`` does, so a stalled loop
-            trips it.
-        stale_periods: FAULT when no RTDE package arrived for this many control periods (≥ 1).
-        connect_timeout_s: bound on the reachability probe and the dashboard connect [s] (> 0).
-        q_tolerance_rad: the largest |actual_q − model q| per joint that still allows enabling
-            motion, and the largest jump of the first servoJ target from actual_q [rad] (> 0).
-        rt_priority: if > 0, ur_rtde's receive threads run under SCHED_FIFO at this priority
-            (1–99): ``connect()`` raises the calling thread's policy while it constructs the
-            interfaces, whose threads inherit it, then restores it. Needs CAP_SYS_NICE; without
-            it the driver carries on at normal priority (``rt_active`` says which). On a loaded
-            PC a normal-priority receive thread can fall several periods behind, which the
-            staleness check then reports as a fault.
-    """
-
-    host: str
-    rate_hz: float = 500.0
-    lookahead_time_s: float = 0.1
-    gain: float = 300.0
-    watchdog_min_hz: float = 10.0
-    stale_periods: int = 2
-    connect_timeout_s: float = 5.0
-    q_tolerance_rad: float = 0.01
-    rt_priority: int = 0
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.host, str) or not self.host.strip():
-            raise ValueError(f"host must be a non-empty address, got {self.host!r}")
-        if self.rate_hz not in (125, 500):
-            raise ValueError(f"rate_hz must be 125 (CB3) or 500 (e-Series), got {self.rate_hz!r}")
-        if not (0.03 <= self.lookahead_time_s <= 0.2):
-            raise ValueError(f"lookahead_time_s must be in [0.03, 0.2] s, got {self.lookahead_time_s!r}")
-        if not (100 <= self.gain <= 2000):
-            raise ValueError(f"gain must be in [100, 2000], got {self.gain!r}")
-        if not (0 < self.watchdog_min_hz <= self.rate_hz):
-            raise ValueError(f"watchdog_min_hz must be in (0, rate_hz={self.rate_hz}] Hz, got {self.watchdog_min_hz!r}")
-        if isinstance(self.stale_periods, bool) or not isinstance(self.stale_periods, int) or self.stale_periods < 1:
-            raise ValueError(f"stale_periods must be an integer ≥ 1, got {self.stale_periods!r}")
-        if not (math.isfinite(self.connect_timeout_s) and self.connect_timeout_s > 0):
-            raise ValueError(f"connect_timeout_s must be a positive number of seconds, got {self.connect_timeout_s!r}")
-        if not (math.isfinite(self.q_tolerance_rad) and self.q_tolerance_rad > 0):
-            raise ValueError(f"q_tolerance_rad must be a positive angle [rad], got {self.q_tolerance_rad!r}")
-        rt = self.rt_priority
-        if isinstance(rt, bool) or not isinstance(rt, int) or not 0 <= rt <= 99:
-            raise ValueError(f"rt_priority must be an integer in 0..99 (0 = off), got {self.rt_priority!r}")
-
-    @property
-    def period_s(self) -> float:
-        """Control period = servoJ ``dt`` [s]."""
-        return 1.0 / self.rate_hz
 
 
 def enable_refusal(state: ArmState, q_model_rad: FloatArray, tol: float) -> str | None:
@@ -214,65 +76,6 @@ def enable_refusal(state: ArmState, q_model_rad: FloatArray, tol: float) -> str 
     return None
 
 
-def _probe(host: str, port: int, timeout_s: float) -> str | None:
-    """None if a TCP connection to host:port opens within timeout_s, else why not."""
-    try:
-        with socket.create_connection((host, port), timeout=timeout_s):
-            return None
-    except OSError as exc:
-        return f"cannot reach {host}:{port} ({exc})"
-
-
-def _set_tcp_nodelay(host: str, port: int) -> list[int]:
-    """Set TCP_NODELAY on this process's TCP sockets connected to host:port; their fds (Linux)."""
-    try:
-        addrs = {ai[4][0] for ai in socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_STREAM)}
-        fds = [int(f) for f in os.listdir("/proc/self/fd")]
-    except OSError:
-        return []
-    found = []
-    for fd in fds:
-        try:
-            dup = os.dup(fd)
-        except OSError:
-            continue
-        try:
-            s = socket.socket(fileno=dup)  # takes ownership of dup
-        except OSError:
-            os.close(dup)
-            continue
-        with s, contextlib.suppress(OSError):
-            if s.family == socket.AF_INET and s.type == socket.SOCK_STREAM:
-                peer = s.getpeername()
-                if peer[1] == port and peer[0] in addrs:
-                    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                    found.append(fd)
-    return found
-
-
-class _HangupWatch:
-    """Whether the robot has closed either RTDE connection, from the sockets themselves: one
-    ``poll`` with zero timeout (~1 µs) for ``POLLRDHUP``/``POLLHUP``/``POLLERR`` on ur_rtde's fds.
-
-    ur_rtde's own ``isConnected()`` turns False only once its receive thread has handled the
-    error; a ``servoJ`` sent before that reconnects inside the call, holding the GIL, and once
-    blocked the control loop for over 5 s. The fds are ur_rtde's, not owned here: should one be
-    closed and its number reused, a file or a live socket reads as not hung up (no false fault)."""
-
-    _HUNG = select.POLLRDHUP | select.POLLHUP | select.POLLERR
-
-    def __init__(self, fds: list[int]) -> None:
-        self._poll = select.poll()
-        for fd in fds:
-            self._poll.register(fd, select.POLLRDHUP)
-
-    def hung_up(self) -> bool:
-        try:
-            return any(ev & self._HUNG for _, ev in self._poll.poll(0))
-        except OSError:
-            return False
-
-
 def _major_version(polyscope: str) -> int | None:
     """Major software version from a dashboard ``PolyscopeVersion`` reply ("URSoftware 5.11.0…")."""
     for word in polyscope.split():
@@ -283,7 +86,7 @@ def _major_version(polyscope: str) -> int | None:
 
 
 class UrRtdeArm:
-    """``ArmDriver`` for a UR arm through ur_rtde (see the module docstring for flags and health rules).
+    """``ArmDriver`` for a UR arm through ur_rtde (flags and link health rules: docs/ur-driver.md).
 
     Args:
         config: the driver settings (validated).
@@ -327,13 +130,13 @@ class UrRtdeArm:
         """Whether ur_rtde's receive threads got SCHED_FIFO at the last connect."""
         self.nodelay_sockets = 0
         """How many of ur_rtde's RTDE sockets got TCP_NODELAY at the last connect (2 expected)."""
-        self._hangup = _HangupWatch([])  # ur_rtde's RTDE sockets, polled for a hang-up (connect sets it)
+        self._hangup = HangupWatch([])  # ur_rtde's RTDE sockets, polled for a hang-up (connect sets it)
         self.controller_version = ""
         """The PolyScope version the dashboard reports (e.g. "5.11.0.108249"), once connected."""
 
     # ---- connection -------------------------------------------------------------------------
     def connect(self) -> None:
-        """Open the three connections, start ur_rtde's control script, set the watchdog. Blocks (≤ ~10 s).
+        """Open the three connections, start ur_rtde's control script, set the watchdog. Blocks (seconds).
 
         Leaves the link READY, or FAULT with ``fault`` saying why. Never raises for network errors.
         """
@@ -393,7 +196,7 @@ class UrRtdeArm:
         """Create the interfaces; "" on success, else the reason (everything opened is closed again)."""
         cfg = self.config
         for port in (DASHBOARD_PORT, RTDE_PORT, SCRIPT_PORT):
-            why = _probe(cfg.host, port, cfg.connect_timeout_s)
+            why = probe(cfg.host, port, cfg.connect_timeout_s)
             if why:
                 return why
         ctrl_mod, recv_mod, dash_mod = self._modules()
@@ -410,6 +213,7 @@ class UrRtdeArm:
             if cfg.rate_hz == 500 and major < 5:
                 self._teardown()
                 return f"rate 500 Hz needs an e-Series controller (software ≥ 5); the controller runs {version}"
+            # upload and await the control script; no external F/T recipe (docs/ur-driver.md)
             flags = ctrl_mod.RTDEControlInterface.FLAG_UPLOAD_SCRIPT | ctrl_mod.RTDEControlInterface.FLAG_NO_EXT_FT
             prio = self.config.rt_priority if self.config.rt_priority > 0 else None
             with scheduled(os.SCHED_FIFO, prio) as self.rt_active:  # ur_rtde's threads inherit it
@@ -421,10 +225,10 @@ class UrRtdeArm:
         except (RuntimeError, OSError, ValueError) as exc:
             self._teardown()
             return f"connect failed: {exc}"
-        fds = _set_tcp_nodelay(cfg.host, RTDE_PORT)
+        fds = set_tcp_nodelay(cfg.host, RTDE_PORT)
         self.nodelay_sockets = len(fds)
         with self._lock:
-            self._hangup = _HangupWatch(fds)
+            self._hangup = HangupWatch(fds)
             self._last_ts = None
             self._offset_s = None
         return ""
@@ -446,10 +250,10 @@ class UrRtdeArm:
         return ctrl, recv, dash
 
     def _teardown(self) -> None:
-        """Disconnect whatever is open, swallowing errors. Blocks ~1 s.
+        """Disconnect whatever is open, swallowing errors. Blocks while ur_rtde disconnects.
 
-        The two RTDE interfaces are only dropped: their destructors disconnect (each sleeps
-        ~0.5 s, GIL held); an explicit ``disconnect()`` first would pay that twice. Whoever drops
+        The two RTDE interfaces are only dropped: their destructors disconnect (each sleeps,
+        GIL held); an explicit ``disconnect()`` first would pay that twice. Whoever drops
         the last reference pays it, so the references are swapped out under the lock and dropped
         here — and no other method keeps a local reference to an interface beyond the lock.
         """
@@ -460,7 +264,7 @@ class UrRtdeArm:
         with self._lock:
             rtde_c, rtde_r, dash = self._rtde_c, self._rtde_r, self._dash
             self._rtde_c = self._rtde_r = self._dash = None
-            self._hangup = _HangupWatch([])
+            self._hangup = HangupWatch([])
         if dash is not None:
             with contextlib.suppress(RuntimeError, OSError):
                 dash.disconnect()
@@ -468,7 +272,7 @@ class UrRtdeArm:
 
     # ---- state ------------------------------------------------------------------------------
     def state(self) -> ArmState:
-        """The latest measured state (short lock; a few ur_rtde getter calls, each µs)."""
+        """The latest measured state (short lock; a few ur_rtde getter calls)."""
         with self._lock:
             now = time.monotonic()
             if self._rtde_r is not None and self._link != LinkState.CONNECTING:
@@ -546,7 +350,7 @@ class UrRtdeArm:
 
     # ---- commands ---------------------------------------------------------------------------
     def command(self, q_rad: FloatArray) -> None:
-        """servoJ(q, 0, 0, dt = period, lookahead, gain); never raises, ~20–40 µs.
+        """servoJ(q, 0, 0, dt = period, lookahead, gain); never raises.
 
         No ``kickWatchdog`` per command: each servoJ package writes ``input_int_register_0`` (= 11),
         which is the register the robot's RTDE watchdog watches. A kick right after it would
@@ -608,7 +412,7 @@ class UrRtdeArm:
             self._link = LinkState.MOVING
 
     def hold(self) -> None:
-        """Stop streaming: servoStop (the arm decelerates and stays where it is). Blocks ~2 periods."""
+        """Stop streaming: servoStop (the arm decelerates and stays where it is). Blocks a few periods."""
         with self._lock:
             self._first_target = True
             if self._rtde_c is None or self._link not in (LinkState.READY, LinkState.MOVING):
@@ -622,7 +426,7 @@ class UrRtdeArm:
             self._link = LinkState.READY
 
     def reset(self) -> None:
-        """Try to clear a fault. Blocks (up to a reconnect, ~1–10 s).
+        """Try to clear a fault. Blocks (up to a reconnect: seconds).
 
         Lost link → close and connect again. Connected → unlock a protective stop (dashboard
         ``unlock protective stop``; the real controller accepts it only 5 s after the stop), close
@@ -637,7 +441,7 @@ class UrRtdeArm:
             except (RuntimeError, OSError):
                 alive = False
         if not alive:  # fresh interfaces: ur_rtde's own background reconnect is not relied on
-            # Drop our references first: ur_rtde's destructors disconnect (sleeping ~0.5 s with the
+            # Drop our references first: ur_rtde's destructors disconnect (sleeping with the
             # GIL held); that must happen inside the teardown, not later when these locals go.
             del r, c, dash
             self._teardown()
@@ -679,7 +483,7 @@ class UrRtdeArm:
         return ""
 
     def close(self) -> None:
-        """servoStop + stopScript, then disconnect everything (safe in any state; blocks ~1.5 s)."""
+        """servoStop + stopScript, then disconnect everything (safe in any state; blocks while ur_rtde disconnects)."""
         with self._lock:
             try:
                 if self._rtde_c is not None and self._rtde_c.isConnected():
