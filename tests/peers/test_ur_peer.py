@@ -16,7 +16,10 @@ from typing import Any
 
 import pytest
 
-from workstation.peers.ur_peer import PeerConfig, UrPeer, _complete_program, _pack_recipe, _Recipe, field_type
+from workstation.hardware.ur_protocol import field_type
+from workstation.peers.ur_controller import PeerConfig, UrController
+from workstation.peers.ur_ports import complete_program, dashboard_reply
+from workstation.peers.ur_rtde_codec import Recipe, pack_recipe
 
 
 class Rtde:
@@ -160,35 +163,35 @@ def test_field_types(name: str, inputs: bool, expected: str | None) -> None:
 
 def test_complete_program_needs_the_top_level_end() -> None:
     text = "def rtde_control():\n    if x:\n        y()\n    end\n"
-    assert _complete_program(text) == (None, text)
-    name, rest = _complete_program(text + "end\nsec foo():\n")
+    assert complete_program(text) == (None, text)
+    name, rest = complete_program(text + "end\nsec foo():\n")
     assert name == "rtde_control" and rest == "sec foo():\n"
 
 
 def test_pack_recipe_fills_unmodelled_fields_with_zeros() -> None:
     types = ["DOUBLE", "VECTOR6D", "INT32", "UINT32"]
     fmt = struct.Struct(">Bd6diI")
-    recipe = _Recipe(3, ["timestamp", "target_TCP_pose", "output_int_register_2", "runtime_state"], types, fmt)
-    out = _pack_recipe(recipe, {"timestamp": 1.5, "out_int": [0, 0, 9], "runtime_state": 2})
+    recipe = Recipe(3, ["timestamp", "target_TCP_pose", "output_int_register_2", "runtime_state"], types, fmt)
+    out = pack_recipe(recipe, {"timestamp": 1.5, "out_int": [0, 0, 9], "runtime_state": 2})
     assert fmt.unpack(out) == (3, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 9, 2)
 
 
 def test_dashboard_protective_stop_and_unlock() -> None:
-    peer = UrPeer(PeerConfig())  # not started: the dashboard logic alone
-    peer.start_program("rtde_control")
-    assert peer.dashboard("running") == "Program running: true"
-    assert peer.dashboard("peer protective stop") == "peer: protective stop"
-    assert peer.dashboard("safetymode") == "Safetymode: PROTECTIVE_STOP"
-    assert peer.dashboard("running") == "Program running: false"
-    assert peer.dashboard("unlock protective stop") == "Protective stop releasing"
-    assert peer.dashboard("safetymode") == "Safetymode: NORMAL"
-    assert peer.dashboard("unlock protective stop").startswith("Cannot unlock")
-    assert peer.dashboard("stop") == "Stopped"  # ur_rtde expects this even with nothing running
-    assert peer.dashboard("PolyscopeVersion").startswith("URSoftware 5.11")
-    assert peer.dashboard("robotmode") == "Robotmode: RUNNING"
-    assert peer.dashboard("power off") == "Powering off"
-    assert peer.dashboard("robotmode") == "Robotmode: POWER_OFF"
-    peer.start_program("x")
-    assert peer.dashboard("running") == "Program running: false"  # no program while powered off
-    assert peer.dashboard("bogus").startswith("could not understand")
-    assert json.loads(peer.dashboard("peer stats"))["protective_stops"] == 1
+    ctrl = UrController(PeerConfig())  # no ports: the dashboard logic alone
+    ctrl.start_program("rtde_control")
+    assert dashboard_reply(ctrl, "running") == "Program running: true"
+    assert dashboard_reply(ctrl, "peer protective stop") == "peer: protective stop"
+    assert dashboard_reply(ctrl, "safetymode") == "Safetymode: PROTECTIVE_STOP"
+    assert dashboard_reply(ctrl, "running") == "Program running: false"
+    assert dashboard_reply(ctrl, "unlock protective stop") == "Protective stop releasing"
+    assert dashboard_reply(ctrl, "safetymode") == "Safetymode: NORMAL"
+    assert dashboard_reply(ctrl, "unlock protective stop").startswith("Cannot unlock")
+    assert dashboard_reply(ctrl, "stop") == "Stopped"  # ur_rtde expects this even with nothing running
+    assert dashboard_reply(ctrl, "PolyscopeVersion").startswith("URSoftware 5.11")
+    assert dashboard_reply(ctrl, "robotmode") == "Robotmode: RUNNING"
+    assert dashboard_reply(ctrl, "power off") == "Powering off"
+    assert dashboard_reply(ctrl, "robotmode") == "Robotmode: POWER_OFF"
+    ctrl.start_program("x")
+    assert dashboard_reply(ctrl, "running") == "Program running: false"  # no program while powered off
+    assert dashboard_reply(ctrl, "bogus").startswith("could not understand")
+    assert json.loads(dashboard_reply(ctrl, "peer stats"))["protective_stops"] == 1
