@@ -18,7 +18,8 @@ import pytest
 
 from tests.hardware.peers import wait_until
 from workstation.hardware.base import LinkState
-from workstation.hardware.cable_canopen import CableConfig, CanopenCable
+from workstation.hardware.cable_canopen import CanopenCable
+from workstation.hardware.cable_config import CableConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 T = TypeVar("T")

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from workstation.hardware.cable_canopen import CableConfig
+from workstation.hardware.cable_config import CableConfig
 from workstation.hardware.ur_arm import UrArmConfig
 
 
