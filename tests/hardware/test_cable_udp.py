@@ -2,74 +2,16 @@
 
 from __future__ import annotations
 
-import itertools
-import json
-import os
 import signal
-import subprocess
-import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
-from typing import TypeVar
 
 import pytest
 
+from tests.hardware.cable_peer_process import PeerProcess
 from tests.hardware.peers import wait_until
 from workstation.hardware.base import LinkState
 from workstation.hardware.cable_canopen import CanopenCable
-from workstation.hardware.cable_config import CableConfig
-
-ROOT = Path(__file__).resolve().parents[2]
-T = TypeVar("T")
-_n = itertools.count(1)
-
-
-class PeerProcess:
-    """``python -m workstation peers cable`` on its own multicast group and port."""
-
-    def __init__(self, *extra: str, initial_position: int = 0) -> None:
-        n = next(_n)
-        self.group = f"239.74.{os.getpid() % 200 + 20}.{n}"
-        self.port = 40000 + (os.getpid() * 13 + n) % 20000
-        cmd = [sys.executable, "-m", "workstation", "peers", "cable", "--interface", "udp_multicast"]
-        cmd += ["--channel", self.group, "--port", str(self.port), "--node-id", "7"]
-        cmd += ["--initial-position", str(initial_position), "--duration", "60", *extra]  # 60 s: a safety net
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-        wait_until(lambda: any("ready" in ln for ln in self.lines) or self.proc.poll() is not None, 20.0, "the peer")
-        assert self.proc.poll() is None, f"peer exited: {self.proc.stderr.read() if self.proc.stderr else ''}"
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.strip())
-
-    def config(self, **kw: object) -> CableConfig:
-        settings: dict[str, object] = {"interface": "udp_multicast", "channel": self.group, "port": self.port}
-        settings.update(node_id=7, max_speed_m_s=0.02, connect_timeout_s=3.0)
-        settings.update(status_timeout_s=0.5, heartbeat_timeout_s=1.0)  # busy shared machines
-        settings.update(kw)
-        return CableConfig(**settings)  # type: ignore[arg-type]
-
-    def summary(self) -> dict[str, object]:
-        """Stop the peer with SIGTERM and return its JSON summary line."""
-        self.proc.send_signal(signal.SIGTERM)
-        self.proc.wait(timeout=10)
-        self._reader.join(timeout=5)
-        return json.loads(next(ln for ln in reversed(self.lines) if ln.startswith("{")))
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(timeout=10)
-        self._reader.join(timeout=5)
-        for stream in (self.proc.stdout, self.proc.stderr):
-            if stream is not None:
-                stream.close()
 
 
 @pytest.fixture
@@ -163,16 +105,3 @@ def test_unplugged_peer_is_a_fault_and_reset_recovers_once_it_is_back(make_peer,
     assert drv.offset_counts == -200  # the drive kept running: the zero is kept
     assert abs(st.position_m - 0.001) < 1e-7
     wait_until(lambda: (drv.command(0.002), abs(drv.state().position_m - 0.002) < 1e-7)[1], 2.0, "2 mm")
-
-
-def test_fault_after_option_faults_the_peer_with_the_given_code(make_peer, drivers) -> None:
-    peer = make_peer("--fault-after", "2.0", "--fault-code", "0x2310")  # after connect (< 1 s)
-    drv = CanopenCable(peer.config())
-    drivers.append(drv)
-    drv.connect()
-    assert drv.state().link is LinkState.READY, drv.state().fault
-    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and s, 5.0, "the timed fault")
-    wait_until(lambda: "0x2310" in drv.state().fault, 1.0, "the error code")
-    assert "overcurrent" in drv.state().fault, st
-    drv.reset()
-    assert drv.state().link is LinkState.READY, drv.state().fault

@@ -49,6 +49,17 @@ CMD_SWITCH_ON = 0x0007
 CMD_ENABLE_OPERATION = 0x000F
 CMD_FAULT_RESET = 0x0080
 
+# Device control commands: (controlword mask, value) on bits 0..3; exactly one matches any
+# controlword ("SWITCH ON" also means "disable operation"). A fault reset is the rising edge of
+# bit 7 (CW_FAULT_RESET), checked before these.
+COMMAND_MASKS: dict[str, tuple[int, int]] = {
+    "DISABLE VOLTAGE": (0x02, 0x00),
+    "QUICK STOP": (0x06, 0x02),
+    "SHUTDOWN": (0x07, 0x06),
+    "SWITCH ON": (0x0F, 0x07),
+    "ENABLE OPERATION": (0x0F, 0x0F),
+}
+
 # Statusword (0x6041) bits.
 SW_READY_TO_SWITCH_ON = 0x0001
 SW_SWITCHED_ON = 0x0002
@@ -104,6 +115,8 @@ ERROR_TEXT: dict[int, str] = {
     0x8612: "reference limit (software position limit)",
 }
 
+SYNC_COB_ID = 0x80  # CiA 301 default COB-ID of the SYNC message
+
 NMT_OPERATIONAL = 5
 NMT_PRE_OPERATIONAL = 127
 NMT_BOOT_UP = 0
@@ -115,6 +128,14 @@ def state_name(statusword: int) -> str:
         if statusword & mask == value:
             return name
     return "UNKNOWN"
+
+
+def command_name(controlword: int) -> str:
+    """The device control command a controlword's bits 0..3 encode (a key of ``COMMAND_MASKS``)."""
+    for name, (mask, value) in COMMAND_MASKS.items():
+        if controlword & mask == value:
+            return name
+    raise AssertionError(f"no command matches controlword 0x{controlword:04X}")  # the masks cover bits 0..3
 
 
 def error_text(code: int) -> str:

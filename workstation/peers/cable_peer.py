@@ -1,24 +1,16 @@
 """A protocol-level stand-in for the cable drive: a CiA 402 position drive on a python-can bus.
 
-For tests and demos without hardware. It is python-canopen's own ``LocalNode`` (a real SDO
-server, NMT slave with a heartbeat producer, EMCY producer, PDOs configured by the master over
-SDO) loading the same object dictionary as the driver (``workstation/hardware/cia402_cable.eds``),
-plus a small drive model on a tick thread:
-
-- the CiA 402 state machine, driven by controlword writes (SDO or RPDO);
-- profile position (a rising edge of controlword bit 4 latches ``0x607A``; "change set
-  immediately" is always honoured), cyclic synchronous position (``0x607A`` applies on arrival)
-  and homing methods 35/37 (the current position becomes the home offset ``0x607C``);
-- position following at a speed limit ``v = min(0x6081, 0x607F)`` [counts/s] (``0x607F`` alone
-  in cyclic synchronous mode), no acceleration ramp; the software position limits ``0x607D``
-  clamp every target;
-- the status TPDO sent on its event timer (``0x1800`` sub 5) and whenever the statusword changes
-  (transmission types 254/255), or on every n-th SYNC (types n = 1..240).
+For tests and demos without hardware. :class:`CablePeer` is python-canopen's own ``LocalNode``
+(SDO server, NMT slave with a heartbeat producer, EMCY producer, PDOs configured by the master
+over SDO) loading the driver's object dictionary (``cia402.eds_path()``), around the drive model
+of :mod:`workstation.peers.cable_drive` stepped on a tick thread. The status TPDO goes out on its
+event timer (0x1800 sub 5) and whenever the statusword changes (transmission types 254/255), or
+on every n-th SYNC (types n = 1..240). ``main`` is ``workstation peers cable``.
 
 **Peer-only test hooks** (a real drive has none of these): :meth:`CablePeer.inject_fault`
-(FAULT with an error code in ``0x603F`` and an EMCY), :meth:`CablePeer.set_silent` (the node
-stops talking and listening, as if its cable were unplugged, keeping its state), and on the
-command line ``--fault-after S``, ``SIGUSR1`` (inject a fault) and ``SIGUSR2`` (toggle silence).
+(FAULT with an error code in 0x603F and an EMCY), :meth:`CablePeer.set_silent` (the node stops
+talking and listening, as if its cable were unplugged, keeping its state), and on the command
+line ``--fault-after S``, ``SIGUSR1`` (inject a fault) and ``SIGUSR2`` (toggle silence).
 """
 
 from __future__ import annotations
@@ -26,20 +18,17 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import canopen
 from canopen.objectdictionary import ODVariable
 
 from workstation.hardware import cia402 as c
-
-SYNC_COB_ID = 0x80
+from workstation.peers.cable_drive import DriveModel, PeerStats
 
 
 class _PeerNetwork(canopen.Network):
@@ -54,26 +43,6 @@ class _PeerNetwork(canopen.Network):
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         if not self.silent:
             super().send_message(can_id, data, remote)
-
-
-@dataclass(frozen=True, slots=True)
-class PeerStats:
-    """What the peer has seen, for tests.
-
-    Attributes:
-        targets_acted_on: number of targets the drive latched (profile position) or applied
-            (cyclic synchronous position) while OPERATION ENABLED.
-        min_target_counts / max_target_counts: extremes of those targets as received, before
-            the software limits clamp them [counts] (None before the first).
-        last_target_counts: the latest such target [counts] (None before the first).
-        max_speed_counts_s: the highest speed the model moved at [counts/s].
-    """
-
-    targets_acted_on: int
-    min_target_counts: int | None
-    max_target_counts: int | None
-    last_target_counts: int | None
-    max_speed_counts_s: float
 
 
 class CablePeer:
@@ -110,33 +79,18 @@ class CablePeer:
         self.node_id = node_id
         self.port = port
         self.tick_s = tick_s
-        self.homing_duration_s = homing_duration_s
-        self._supported = 0x21 | (0x80 if supports_csp else 0)
-        self._lock = threading.RLock()
+        bit = c.MODE_SUPPORT_BIT
+        self._supported = bit[c.MODE_PROFILE_POSITION] | bit[c.MODE_HOMING]
+        if supports_csp:
+            self._supported |= bit[c.MODE_CYCLIC_SYNC_POSITION]
+        self._lock = threading.RLock()  # guards the model; the tick thread and the notifier share it
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._network: _PeerNetwork | None = None
         self.node: canopen.LocalNode | None = None
-        # Drive model (guarded by _lock).
-        self._pos = float(initial_position_counts)
-        self._target = float(initial_position_counts)
-        self._state = "SWITCH ON DISABLED"
-        self._mode = 0
-        self._cw = 0
-        self._error_code = 0
-        self._halted = False
-        self._homing: float | None = None  # monotonic time the homing run ends
-        self._homing_status = 0  # statusword bits 10/12/13 in homing mode
-        self._setpoint_ack = False
-        self._speed = 0.0
-        self._pending_target = initial_position_counts
+        self._model = DriveModel(self._get, initial_position_counts, homing_duration_s)
         self._pdo_dirty = True
         self._hooked_rpdos: set[int] = set()
-        self._n_targets = 0
-        self._min_target: int | None = None
-        self._max_target: int | None = None
-        self._last_target: int | None = None
-        self._max_speed = 0.0
         self._last_sw_sent: int | None = None
         self._next_tpdo = 0.0
         self._sync_count = 0
@@ -157,7 +111,7 @@ class CablePeer:
         node.add_read_callback(self._on_read)
         node.add_write_callback(self._on_write)
         network.add_node(node)
-        network.subscribe(SYNC_COB_ID, self._on_sync)
+        network.subscribe(c.SYNC_COB_ID, self._on_sync)
         self._network, self.node = network, node
         node.nmt.state = "INITIALISING"  # sends the boot-up message
         node.nmt.state = "PRE-OPERATIONAL"  # starts the heartbeat producer (0x1017)
@@ -189,10 +143,7 @@ class CablePeer:
     def inject_fault(self, code: int = 0x8611) -> None:
         """Peer-only: go to FAULT with ``code`` in 0x603F (and 0x1001), and send an EMCY."""
         with self._lock:
-            self._error_code = code
-            self._state = "FAULT"
-            self._target = self._pos
-            self._homing = None
+            self._model.fault(code)
         if self.node is not None and self._network is not None:
             with contextlib.suppress(Exception):  # a silent or closed bus: the statusword still says FAULT
                 self.node.emcy.send(code, 0x01)
@@ -212,24 +163,24 @@ class CablePeer:
     def position_counts(self) -> int:
         """Position actual value (0x6064) [counts]."""
         with self._lock:
-            return round(self._pos)
+            return round(self._model.position)
 
     @property
     def drive_state(self) -> str:
         """The CiA 402 state name."""
         with self._lock:
-            return self._state
+            return self._model.state
 
     @property
     def mode(self) -> int:
         """Mode of operation display (0x6061)."""
         with self._lock:
-            return self._mode
+            return self._model.mode
 
     def stats(self) -> PeerStats:
-        """A snapshot of what the peer has seen (see :class:`PeerStats`)."""
+        """A snapshot of what the peer has seen (see :class:`~workstation.peers.cable_drive.PeerStats`)."""
         with self._lock:
-            return PeerStats(self._n_targets, self._min_target, self._max_target, self._last_target, self._max_speed)
+            return self._model.stats()
 
     # ---------------------------------------------------------------------------- internals
     def _get(self, index: int, subindex: int = 0) -> int:
@@ -239,38 +190,27 @@ class CablePeer:
             obj = obj[subindex]
         return int(obj.decode_raw(self.node.get_data(index, subindex)))
 
-    def _statusword_locked(self) -> int:
-        sw = c.STATE_MASKS[self._state][1] | c.SW_REMOTE
-        if self._state in ("READY TO SWITCH ON", "SWITCHED ON", "OPERATION ENABLED", "QUICK STOP ACTIVE"):
-            sw |= c.SW_VOLTAGE_ENABLED
-        if self._mode == c.MODE_HOMING:
-            sw |= self._homing_status
-        else:
-            if abs(self._pos - self._target) < 0.5 or self._halted:
-                sw |= c.SW_TARGET_REACHED
-            if self._mode == c.MODE_PROFILE_POSITION and self._setpoint_ack:
-                sw |= c.SW_SETPOINT_ACK
-        return sw
-
     def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
+        """SDO reads and TPDO contents: the model's live values (None: the stored value)."""
         with self._lock:
+            m = self._model
             if index == c.STATUSWORD:
-                return self._statusword_locked()
+                return m.statusword()
             if index == c.POSITION_ACTUAL:
-                return round(self._pos)
+                return round(m.position)
             if index == c.MODES_OF_OPERATION_DISPLAY:
-                return self._mode
+                return m.mode
             if index == c.ERROR_CODE:
-                return self._error_code
+                return m.error_code
             if index == c.ERROR_REGISTER:
-                return 0x01 if self._error_code else 0
+                return 0x01 if m.error_code else 0
             if index == c.VELOCITY_ACTUAL:
-                return round(self._speed)
+                return round(m.speed)
         return None
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         """SDO writes (called before the value is stored)."""
-        if 0x1400 <= index <= 0x1BFF:
+        if 0x1400 <= index <= 0x1BFF:  # PDO communication and mapping parameters
             self._pdo_dirty = True
             return
         value = int(od.decode_raw(data))
@@ -292,77 +232,16 @@ class CablePeer:
             for index, _sub, value, _od in sorted(values, key=lambda v: v[0] == c.CONTROLWORD):
                 self._apply(index, value, defer_csp=True)
             if any(v[0] == c.TARGET_POSITION for v in values):
-                self._csp_target_locked()
+                self._model.apply_csp_target()
 
     def _apply(self, index: int, value: int, defer_csp: bool = False) -> None:
         with self._lock:
             if index == c.CONTROLWORD:
-                self._on_controlword_locked(value)
+                self._model.controlword(value)
             elif index == c.TARGET_POSITION:
-                self._pending_target = value
-                if not defer_csp:
-                    self._csp_target_locked()
+                self._model.set_target(value, defer_csp)
             elif index == c.MODES_OF_OPERATION:
-                self._mode = value
-                self._setpoint_ack = False
-                self._homing_status = 0
-
-    def _csp_target_locked(self) -> None:
-        if self._mode == c.MODE_CYCLIC_SYNC_POSITION and self._state == "OPERATION ENABLED" and not self._halted:
-            self._act_on_target_locked(self._pending_target)
-
-    def _act_on_target_locked(self, value: int, relative: bool = False) -> None:
-        self._n_targets += 1
-        self._last_target = value
-        self._min_target = value if self._min_target is None else min(self._min_target, value)
-        self._max_target = value if self._max_target is None else max(self._max_target, value)
-        goal = (self._target + value) if relative else float(value)
-        lo, hi = self._get(c.SOFTWARE_POSITION_LIMIT, 1), self._get(c.SOFTWARE_POSITION_LIMIT, 2)
-        if not self._halted:
-            self._target = min(max(goal, lo), hi)
-
-    def _on_controlword_locked(self, cw: int) -> None:
-        prev, self._cw = self._cw, cw
-        rising = cw & ~prev
-        state = self._state
-        if state == "FAULT":
-            if rising & c.CW_FAULT_RESET:
-                self._error_code = 0
-                self._state = "SWITCH ON DISABLED"
-            return
-        if cw & c.CW_FAULT_RESET:
-            return
-        if cw & 0x02 == 0:  # disable voltage
-            self._state = "SWITCH ON DISABLED"
-        elif cw & 0x06 == 0x02:  # quick stop
-            self._state = "QUICK STOP ACTIVE" if state == "OPERATION ENABLED" else "SWITCH ON DISABLED"
-            self._target = self._pos
-        elif cw & 0x0F in (0x06, 0x0E):  # shutdown
-            if state in ("SWITCH ON DISABLED", "SWITCHED ON", "OPERATION ENABLED"):
-                self._state = "READY TO SWITCH ON"
-        elif cw & 0x0F == 0x07:  # switch on / disable operation
-            if state in ("READY TO SWITCH ON", "OPERATION ENABLED"):
-                self._state = "SWITCHED ON"
-        elif cw & 0x0F == 0x0F and state in ("READY TO SWITCH ON", "SWITCHED ON", "QUICK STOP ACTIVE"):
-            self._state = "OPERATION ENABLED"
-            self._target = self._pos
-        if self._state != "OPERATION ENABLED":
-            self._target = self._pos
-            self._homing = None
-            return
-        self._halted = bool(cw & c.CW_HALT)
-        if self._halted:
-            self._target = self._pos
-        if self._mode == c.MODE_PROFILE_POSITION:
-            if rising & c.CW_NEW_SETPOINT and not self._halted:
-                self._act_on_target_locked(self._pending_target, relative=bool(cw & c.CW_RELATIVE))
-            self._setpoint_ack = bool(cw & c.CW_NEW_SETPOINT)
-        elif self._mode == c.MODE_HOMING and rising & c.CW_NEW_SETPOINT:
-            if self._get(c.HOMING_METHOD) in (35, 37):
-                self._homing = time.monotonic() + self.homing_duration_s
-                self._homing_status = 0
-            else:
-                self._homing_status = c.SW_FOLLOWING_ERROR  # homing error: method not modelled
+                self._model.set_mode(value)
 
     def _reload_pdos(self) -> None:
         assert self.node is not None
@@ -402,8 +281,8 @@ class CablePeer:
             self._pdo_dirty = False
             self._reload_pdos()
         with self._lock:
-            self._move_locked(now, dt)
-            sw = self._statusword_locked()
+            self._model.move(now, dt)
+            sw = self._model.statusword()
         if not operational or self._network.silent:
             self._last_sw_sent = None
             return
@@ -429,25 +308,6 @@ class CablePeer:
             n = pdo_map.trans_type
             if pdo_map.enabled and n is not None and 1 <= n <= 240 and self._sync_count % n == 0:
                 self._send_tpdo(pdo_map)
-
-    def _move_locked(self, now: float, dt: float) -> None:
-        if self._homing is not None and now >= self._homing:
-            self._homing = None
-            self._pos = self._target = float(self._get(c.HOME_OFFSET))
-            self._homing_status = c.SW_SETPOINT_ACK | c.SW_TARGET_REACHED
-        if self._state != "OPERATION ENABLED" or self._halted:
-            self._speed = 0.0
-            return
-        vmax = float(self._get(c.MAX_PROFILE_VELOCITY))
-        if self._mode == c.MODE_PROFILE_POSITION:
-            vp = float(self._get(c.PROFILE_VELOCITY))
-            vmax = min(vp, vmax) if vp > 0 else vmax
-        err = self._target - self._pos
-        step = min(abs(err), vmax * dt)
-        self._pos += math.copysign(step, err)
-        self._speed = step / dt if dt > 0 else 0.0
-        if step > 0 and dt > 0:
-            self._max_speed = max(self._max_speed, min(self._speed, vmax))
 
     def _send_tpdo(self, pdo_map: Any) -> None:
         with self._lock:  # the tick thread and SYNC (notifier thread) both send
