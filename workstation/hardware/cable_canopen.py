@@ -80,7 +80,7 @@ class CanopenCable:
 
     # ------------------------------------------------------------------------ the protocol
     def connect(self) -> None:
-        """Bring the drive up (blocks; see the module docstring). Leaves the link READY or FAULT."""
+        """Bring the drive up (blocks; the steps in :mod:`~workstation.hardware.cable_bringup`): READY or FAULT."""
         self.close()
         self._bring_up(initial=True)
 
