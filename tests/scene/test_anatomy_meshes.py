@@ -7,7 +7,7 @@ import numpy as np
 from workstation.core import anatomy as anat
 from workstation.kinematics.snake_physics import SnakePlant
 from workstation.scene import meshes
-from workstation.scene.viewer import rcm_color, tube_mesh
+from workstation.scene.graph import rcm_color
 
 A = anat.DEFAULT_ANATOMY
 
@@ -54,7 +54,7 @@ def test_lesion_mesh_volume_and_ray_pick() -> None:
 def test_tube_follows_the_plant_backbone() -> None:
     plant = SnakePlant()
     frames = plant.backbone(0.006)
-    verts, faces = tube_mesh(frames, 0.003, sides=12)
+    verts, faces = meshes.tube_mesh(frames, 0.003, sides=12)
     assert verts.shape == (29 * 12 + 2, 3) and faces.max() == len(verts) - 1
     rings = verts[:-2].reshape(29, 12, 3)
     # every ring vertex is 3 mm from its backbone point, in the frame's x–y plane
@@ -62,7 +62,7 @@ def test_tube_follows_the_plant_backbone() -> None:
     np.testing.assert_allclose(np.linalg.norm(d, axis=2), 0.003, atol=1e-12)
     np.testing.assert_allclose(np.einsum("kjc,kc->kj", d, frames[:, :3, 2]), 0.0, atol=1e-12)
     np.testing.assert_allclose(verts[-1], plant.tip(0.006), atol=1e-12)  # the end cap is the tip
-    _, faces2 = tube_mesh(plant.backbone(0.0), 0.003, sides=12)
+    _, faces2 = meshes.tube_mesh(plant.backbone(0.0), 0.003, sides=12)
     np.testing.assert_array_equal(faces, faces2)  # same topology: vertices can be updated in place
 
 

@@ -1,13 +1,20 @@
-"""Meshes of the anatomy for the scene (trimesh), built from ``core.anatomy``'s geometry."""
+"""Meshes of the scene: the anatomy (trimesh, from ``core.anatomy``'s geometry) and the snake's tube
+(arrays whose faces stay fixed, so the scene can update the vertices in place)."""
 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 import trimesh
+from numpy.typing import NDArray
 
 from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy
+from workstation.core.types import FloatArray
+
+#: Tube cross-section vertices of the snake mesh.
+TUBE_SIDES = 12
 
 
 def cup_mesh(anatomy: Anatomy = DEFAULT_ANATOMY, step_deg: float = 1.5) -> trimesh.Trimesh:
@@ -66,3 +73,39 @@ def lesion_mesh(anatomy: Anatomy = DEFAULT_ANATOMY, subdivisions: int = 3) -> tr
     sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
     local = sphere.vertices * np.asarray(anatomy.lesion_semi_axes_m)
     return trimesh.Trimesh(vertices=local @ R.T + c, faces=sphere.faces, process=False)
+
+
+def tube_mesh(frames: FloatArray, radius_m: float, sides: int = TUBE_SIDES) -> tuple[FloatArray, NDArray[np.int32]]:
+    """Vertices and faces of a tube around backbone frames ``T_base_k`` (K, 4, 4), in the base frame.
+
+    Ring k has ``sides`` vertices at ``p_k + r (cos φ x_k + sin φ y_k)``; quads between rings and
+    a fan cap at each end. Faces depend only on (K, sides), so the mesh can be updated in place.
+    Returns vertices (K·sides + 2, 3) [m] and faces (int32).
+    """
+    K = frames.shape[0]
+    phi = np.linspace(0.0, 2 * math.pi, sides, endpoint=False)
+    c, s = np.cos(phi), np.sin(phi)
+    x = frames[:, :3, 0]
+    y = frames[:, :3, 1]
+    p = frames[:, :3, 3]
+    ring = p[:, None, :] + radius_m * (c[None, :, None] * x[:, None, :] + s[None, :, None] * y[:, None, :])
+    verts = np.concatenate([ring.reshape(-1, 3), p[:1], p[-1:]])
+    return verts, _tube_faces(K, sides)
+
+
+@lru_cache(maxsize=8)
+def _tube_faces(K: int, sides: int) -> NDArray[np.int32]:
+    """Faces of ``tube_mesh`` (cached: they depend only on the sizes; read-only)."""
+    faces = []
+    for k in range(K - 1):
+        for j in range(sides):
+            a, b = k * sides + j, k * sides + (j + 1) % sides
+            faces += [(a, b, b + sides), (a, b + sides, a + sides)]
+    c0, c1 = K * sides, K * sides + 1
+    last = (K - 1) * sides
+    for j in range(sides):
+        faces.append((c0, (j + 1) % sides, j))
+        faces.append((c1, last + j, last + (j + 1) % sides))
+    out = np.array(faces, dtype=np.int32)
+    out.flags.writeable = False
+    return out
