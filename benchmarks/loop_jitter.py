@@ -49,8 +49,9 @@ from typing import Any
 
 import numpy as np
 
+from tests.support import chromium
+from tests.support.browser import click_button, open_viser_page
 from workstation.core.realtime import IDLE_POLL_CHOICES, default_loop_cpu, other_cpus, resolve_idle_poll
-from workstation.scene.chromium import CHROMIUM, CHROMIUM_ARGS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import host_steal  # noqa: E402  (benchmarks/host_steal.py)
@@ -66,14 +67,9 @@ _SCENE_TYPES = [
     "SetBoneOrientationMessage",
 ]
 
-#: Remembers viser's websocket worker (for sending) and counts the batches it hands the page.
-_PAGE_HOOK = """
+#: Counts the batches viser's websocket worker hands the page (run after ``tests/support/viser_hook.js``).
+_COUNT_BATCHES = """
 (() => {
-  const post = Worker.prototype.postMessage;
-  Worker.prototype.postMessage = function (...args) {
-    window.__viserWorker = this;
-    return post.apply(this, args);
-  };
   const SCENE = new Set(SCENE_TYPES);
   window.__batches = [];  // [wall ms, messages, scene-node messages]
   window.__types = {};
@@ -349,17 +345,8 @@ class _Child:
 
 
 def _open_client(pw: Any, url: str, profile: str) -> tuple[Any, Any]:
-    ctx = pw.chromium.launch_persistent_context(
-        profile, executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True, viewport={"width": 1100, "height": 700}
-    )
-    page = ctx.new_page()
-    page.add_init_script(_PAGE_HOOK)
-    page.goto(url)
-    page.wait_for_selector("canvas", timeout=30_000)
-    page.get_by_role("button", name="Take control").wait_for(timeout=30_000)
-    if not page.evaluate("() => window.__viserWorker !== undefined"):
-        raise RuntimeError("viser's websocket worker was not found in the page")
-    return ctx, page
+    ctx = chromium.launch(pw, profile)
+    return ctx, open_viser_page(ctx, url, timeout_ms=30_000, init_scripts=(_COUNT_BATCHES,))
 
 
 def _ws_worker(page: Any) -> Any:
@@ -394,7 +381,7 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
                     pages.append(page)
                 if pages:
                     a = pages[0]
-                    a.get_by_role("button", name="Take control", exact=True).click()
+                    click_button(a, "Take control")
                     if not args.no_scene_thread:  # (the scene thread refreshes the status and readout)
                         a.get_by_text(re.compile(r"you \(client \d+\)")).first.wait_for(timeout=10_000)
                     else:

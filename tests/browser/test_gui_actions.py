@@ -4,43 +4,28 @@ released, disabled and un-latched for the other browser tests."""
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import pytest
 from viser import _messages as vm
 
+from tests.support.browser import (
+    click_button,
+    open_viser_page,
+    send,
+    side_target,
+    take_control_and_enable,
+    wait_until,
+)
 from workstation.core.anatomy import DEFAULT_ANATOMY, ray_hit_lesion
-
-_REMEMBER_WORKER = """
-(() => {
-  const post = Worker.prototype.postMessage;
-  Worker.prototype.postMessage = function (...args) { window.__viserWorker = this; return post.apply(this, args); };
-})();
-"""
-
-
-def _wait(cond: Callable[[], bool], timeout_s: float, what: str, page: Any) -> None:
-    t0 = time.monotonic()
-    while not cond():
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        page.wait_for_timeout(20)
 
 
 @pytest.fixture(scope="module")
 def page(browser_context: Any, workstation: Any) -> Any:
-    pg = browser_context.new_page()
-    pg.add_init_script(_REMEMBER_WORKER)
-    pg.goto(f"http://127.0.0.1:{workstation.port}")
-    pg.get_by_role("button", name="Take control").wait_for(timeout=20_000)
-    pg.get_by_role("button", name="Take control", exact=True).click()
+    pg = open_viser_page(browser_context, f"http://127.0.0.1:{workstation.port}")
     svc = workstation.service
-    _wait(lambda: svc.holder is not None, 20, "the lease", pg)
-    pg.get_by_role("checkbox").first.check()
-    _wait(lambda: svc.snapshot().enabled, 20, "motion enabled", pg)
+    take_control_and_enable(pg, svc)
     yield pg
     holder = svc.holder
     if holder is not None:
@@ -63,20 +48,20 @@ def test_a_click_on_the_lesion_places_the_target_there(page: Any, workstation: A
         screen_pos=(0.5, 0.5),
         modifier=None,
     )
-    page.evaluate("m => window.__viserWorker.postMessage({type: 'send', message: m})", msg.as_serializable_dict())
+    send(page, msg)
     svc = workstation.service
-    _wait(lambda: float(np.linalg.norm(svc.snapshot().target_m - hit)) < 1e-9, 20, "the target at the hit", page)
+    wait_until(lambda: float(np.linalg.norm(svc.snapshot().target_m - hit)) < 1e-9, 20, "the target at the hit", page)
     assert svc.snapshot().mode in ("tracking", "idle", "hold")
 
 
 def test_run_and_stop_the_lesion_path_from_the_panel(page: Any, workstation: Any) -> None:
     svc = workstation.service
-    page.get_by_role("button", name="Run lesion path", exact=True).click()
-    _wait(lambda: svc.snapshot().mode == "path" and svc.snapshot().path_id > 0, 20, "the path running", page)
+    click_button(page, "Run lesion path")
+    wait_until(lambda: svc.snapshot().mode == "path" and svc.snapshot().path_id > 0, 20, "the path running", page)
     pid = svc.snapshot().path_id
     page.wait_for_timeout(500)
-    page.get_by_role("button", name="Stop path", exact=True).click()
-    _wait(lambda: svc.path_outcome(pid) is not None, 20, "the path stopped", page)
+    click_button(page, "Stop path")
+    wait_until(lambda: svc.path_outcome(pid) is not None, 20, "the path stopped", page)
     outcome = svc.path_outcome(pid)
     assert outcome is not None and outcome[0] == "stopped"
     assert svc.snapshot().path_id == 0 and svc.snapshot().enabled
@@ -85,10 +70,10 @@ def test_run_and_stop_the_lesion_path_from_the_panel(page: Any, workstation: Any
 def test_redock_while_enabled_asks_first_and_cancel_keeps_moving(page: Any, workstation: Any) -> None:
     svc = workstation.service
     hole = svc.snapshot().hole_index
-    page.get_by_role("button", name="Re-dock", exact=True).click()
+    click_button(page, "Re-dock")
     page.get_by_role("button", name="Cancel", exact=True).wait_for(timeout=20_000)  # the confirmation
     assert svc.snapshot().enabled  # nothing happened yet
-    page.get_by_role("button", name="Cancel", exact=True).click()
+    click_button(page, "Cancel")
     page.get_by_role("button", name="Cancel", exact=True).wait_for(state="hidden", timeout=20_000)
     snap = svc.snapshot()
     assert snap.enabled and snap.hole_index == hole
@@ -110,9 +95,8 @@ def test_the_live_plot_draws_and_moves(page: Any, workstation: Any) -> None:
     holder = svc.holder
     assert holder is not None
     snap = svc.snapshot()
-    side = np.cross(np.asarray(snap.entry_axis), [0.0, 1.0, 0.0])
-    svc.set_target(holder, np.asarray(snap.model_tip_m) + 0.004 * side / np.linalg.norm(side))
-    _wait(lambda: plot.screenshot() != first, 20, "the plot to change", page)
+    svc.set_target(holder, side_target(snap, 0.004))
+    wait_until(lambda: plot.screenshot() != first, 20, "the plot to change", page)
     svc.set_target(holder, snap.model_tip_m)
 
 
@@ -123,10 +107,10 @@ def test_confirming_a_redock_disables_and_docks_into_the_chosen_hole(page: Any, 
     assert svc.snapshot().enabled
     page.get_by_label("Screw hole").click()  # viser's dropdown (a Mantine select)
     page.get_by_role("option", name=svc.holes[other].name, exact=True).click()
-    page.get_by_role("button", name="Re-dock", exact=True).click()
-    page.get_by_role("button", name="Disable and re-dock", exact=True).click()
-    _wait(lambda: not svc.snapshot().enabled, 20, "motion disabled", page)
-    _wait(lambda: svc.snapshot().hole_index == other, 60, "docked into the other hole", page)
+    click_button(page, "Re-dock")
+    click_button(page, "Disable and re-dock")
+    wait_until(lambda: not svc.snapshot().enabled, 20, "motion disabled", page)
+    wait_until(lambda: svc.snapshot().hole_index == other, 60, "docked into the other hole", page)
     snap = svc.snapshot()
     hole = svc.holes[other]
     assert float(np.linalg.norm(np.cross(np.asarray(snap.rcm_m) - hole.point_m, hole.axis))) < 1e-6
@@ -134,4 +118,4 @@ def test_confirming_a_redock_disables_and_docks_into_the_chosen_hole(page: Any, 
     holder = svc.holder
     assert holder is not None
     svc.redock(holder, start)  # leave the shared workstation where the other tests expect it
-    _wait(lambda: svc.snapshot().hole_index == start, 60, "docked back", page)
+    wait_until(lambda: svc.snapshot().hole_index == start, 60, "docked back", page)

@@ -7,26 +7,18 @@ to a target and back is made through the REST API, then replayed.
 
 from __future__ import annotations
 
-import time
 import urllib.request
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from tests.browser.conftest import ARTIFACTS, free_port
+from tests.support.browser import ARTIFACTS, free_port, side_target, wait_until
 
 TOKEN = "replay-test-token-0123456789"
 VIEWPORT = {"width": 640, "height": 440}
-
-
-def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    t_end = time.monotonic() + timeout_s
-    while not cond():
-        assert time.monotonic() < t_end, f"timed out after {timeout_s} s waiting for {what}"
-        time.sleep(0.02)
 
 
 def _api(ws: Any, method: str, path: str) -> Any:
@@ -52,25 +44,27 @@ def recorded(tmp_path_factory: pytest.TempPathFactory, browser_context: Any) -> 
     try:
         gui.goto(f"http://127.0.0.1:{ws.port}")
         gui.get_by_role("button", name="Record", exact=True).click(timeout=60_000)
-        _wait_page(gui, lambda: ws.recordings.active is not None, 20, "the GUI's Record to start a recording")
+        wait_until(
+            lambda: ws.recordings.active is not None, 20, "the GUI's Record to start a recording", gui, poll_s=0.05
+        )
         rec = _api(ws, "GET", f"/recordings/{ws.recordings.active.id}")
         assert rec["state"] == "recording" and rec["started_by"].startswith("client ")
         svc = ws.service
         svc.take_control("test")
         svc.enable("test")
         start = svc.snapshot()
-        axis = np.asarray(start.entry_axis)
-        side = np.cross(axis, [0.0, 1.0, 0.0])
-        target = np.asarray(start.model_tip_m) + 0.012 * side / np.linalg.norm(side)
+        target = side_target(start, 0.012)
         svc.set_target("test", target)
-        _wait(lambda: float(np.linalg.norm(svc.snapshot().model_tip_m - target)) < 2e-4, 20, "the tip at the target")
+        wait_until(
+            lambda: float(np.linalg.norm(svc.snapshot().model_tip_m - target)) < 2e-4, 20, "the tip at the target"
+        )
         svc.set_target("test", start.model_tip_m)
-        _wait(lambda: svc.snapshot().t_s - start.t_s > 4.0, 20, "4 s of recording")
+        wait_until(lambda: svc.snapshot().t_s - start.t_s > 4.0, 20, "4 s of recording")
         status = gui.locator("p", has_text="MB telemetry").first
         status.wait_for(timeout=20_000)
         assert rec["id"] in status.inner_text() and "MB telemetry" in status.inner_text()
         gui.get_by_role("button", name="Stop recording", exact=True).click(timeout=30_000)
-        _wait_page(gui, lambda: ws.recordings.active is None, 30, "the GUI's Stop recording to stop it")
+        wait_until(lambda: ws.recordings.active is None, 30, "the GUI's Stop recording to stop it", gui, poll_s=0.05)
         # its files are written after that: until then the API says "recording", never "failed"
         states: list[str] = []
 
@@ -78,7 +72,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory, browser_context: Any) -> 
             states.append(_api(ws, "GET", f"/recordings/{rec['id']}")["state"])
             return states[-1] != "recording"
 
-        _wait_page(gui, finished, 60, "the recording's files to be written")
+        wait_until(finished, 60, "the recording's files to be written", gui, poll_s=0.05)
         assert set(states) <= {"recording", "done"}, states
         done = _api(ws, "GET", f"/recordings/{rec['id']}")
         svc.disable("test")
@@ -131,7 +125,7 @@ def _check_animates(page: Any, frame: Any, box: dict[str, float], name: str) -> 
     second apart do not — so the difference is the recording playing, not the lights fading in."""
     clip = _clip(box)
     # viser fades its lights in over the first second or so: start once 1.5 s have played.
-    _wait_page(page, lambda: _playback_time_s(frame) >= 1.5, 60, "1.5 s of playback")
+    wait_until(lambda: _playback_time_s(frame) >= 1.5, 60, "1.5 s of playback", page, poll_s=0.05)
     a = page.screenshot(clip=clip)
     page.wait_for_timeout(1000)
     b = page.screenshot(clip=clip)
@@ -167,7 +161,7 @@ def test_replay_page_animates(browser_context: Any, recorded: tuple[Any, dict[st
         page.goto(f"{ws.api.url}{rec['replay_url']}?token={TOKEN}")
         page.wait_for_selector("#player:not([hidden])", timeout=20_000)
         page.frame_locator("#player").locator("canvas").first.wait_for(timeout=30_000)
-        _wait_page(page, lambda: bool(loaded), 30, "viser's client to load the .viser file")
+        wait_until(lambda: bool(loaded), 30, "viser's client to load the .viser file", page, poll_s=0.05)
         assert rec["id"] in page.inner_text("header") and "telemetry.mcap" in page.inner_text("#downloads")
         _check_animates(page, page.frame_locator("#player"), page.locator("#player").bounding_box(), "replay-page")
     finally:
@@ -189,19 +183,12 @@ def test_exported_html_plays_from_disk(
     try:
         page.goto(html.as_uri())
         page.locator("canvas").first.wait_for(timeout=30_000)
-        _wait_page(page, lambda: bool(loaded), 30, "the embedded recording to load")
+        wait_until(lambda: bool(loaded), 30, "the embedded recording to load", page, poll_s=0.05)
         vp = page.viewport_size
         box = {"x": 0, "y": 0, "width": vp["width"], "height": vp["height"]}
         _check_animates(page, page, box, "replay-file")
     finally:
         page.close()
-
-
-def _wait_page(page: Any, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    t_end = time.monotonic() + timeout_s
-    while not cond():
-        assert time.monotonic() < t_end, f"timed out after {timeout_s} s waiting for {what}"
-        page.wait_for_timeout(50)
 
 
 def test_landing_page_shows_the_state_and_links(browser_context: Any, recorded: tuple[Any, dict[str, Any]]) -> None:
@@ -211,14 +198,16 @@ def test_landing_page_shows_the_state_and_links(browser_context: Any, recorded: 
     page = browser_context.new_page()
     try:
         page.goto(f"{ws.api.url}/?token={TOKEN}")
-        _wait_page(page, lambda: page.locator("#mode").inner_text() not in ("–", ""), 20, "the state")
+        wait_until(lambda: page.locator("#mode").inner_text() not in ("–", ""), 20, "the state", page, poll_s=0.05)
         assert page.locator("#estop").inner_text() == "clear"
         assert page.locator("#holder").inner_text() == (ws.service.holder or "nobody")
         assert page.locator("#scene-link").get_attribute("href") == f"http://127.0.0.1:{ws.port}"
         assert page.locator("a[href='/docs']").count() >= 1
-        _wait_page(page, lambda: rec["id"] in page.locator("#recording-list").inner_text(), 20, "the recording")
+        wait_until(
+            lambda: rec["id"] in page.locator("#recording-list").inner_text(), 20, "the recording", page, poll_s=0.05
+        )
         ws.service.estop()
-        _wait_page(page, lambda: page.locator("#estop").inner_text() == "LATCHED", 20, "the e-stop shown")
+        wait_until(lambda: page.locator("#estop").inner_text() == "LATCHED", 20, "the e-stop shown", page, poll_s=0.05)
         assert page.locator("#mode").inner_text().startswith("estop")
     finally:
         holder = ws.service.holder

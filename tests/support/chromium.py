@@ -8,6 +8,7 @@ through SwiftShader, as there is no GPU here.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = (
@@ -22,3 +23,15 @@ CHROMIUM_ARGS = (
     "--use-angle=swiftshader",
     "--enable-unsafe-swiftshader",
 )
+
+
+def launch(playwright: Any, profile_dir: str, width: int = 1100, height: int = 700) -> Any:
+    """A Chromium browser context with its own profile in ``profile_dir`` (Playwright's
+    ``launch_persistent_context``), viewport ``width`` × ``height`` px."""
+    return playwright.chromium.launch_persistent_context(
+        profile_dir,
+        executable_path=str(CHROMIUM),
+        args=CHROMIUM_ARGS,
+        headless=True,
+        viewport={"width": width, "height": height},
+    )
