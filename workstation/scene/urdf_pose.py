@@ -1,10 +1,10 @@
 """Posing the UR5's URDF frames in viser fast: only the six joint rotations change.
 
 ``viser.extras.ViserUrdf.update_cfg`` recomputes every link transform through yourdfpy's scene
-graph and re-sends every frame's pose (~2 ms a scene frame on this machine, most of the scene
-thread's time). For a chain of revolute joints each joint frame's pose in its parent is
-``T_origin · Rot(axis, q)``: the position never changes and the rotation is the quaternion
-product ``q_origin ⊗ (cos(q/2), sin(q/2)·axis)``. ``UrdfPoser`` sets every frame's constant part once,
+graph and re-sends every frame's pose: it would be most of the scene thread's work. For a chain
+of revolute joints each joint frame's pose in its parent is ``T_origin · Rot(axis, q)``: the
+position never changes and the rotation is the quaternion product
+``q_origin ⊗ (cos(q/2), sin(q/2)·axis)``. ``UrdfPoser`` sets every frame's constant part once,
 precomputes ``q_origin`` and the axis per actuated joint, and then sets only the six ``wxyz``
 (scalar-first, as viser) — same result, tested against ``update_cfg``.
 """
