@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from tests.support import chromium
-from tests.support.browser import free_port
+from tests.support.net import free_port
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

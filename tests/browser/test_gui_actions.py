@@ -10,14 +10,8 @@ import numpy as np
 import pytest
 from viser import _messages as vm
 
-from tests.support.browser import (
-    click_button,
-    open_viser_page,
-    send,
-    side_target,
-    take_control_and_enable,
-    wait_until,
-)
+from tests.support.browser import click_button, open_viser_page, send, side_target, take_control_and_enable
+from tests.support.wait import wait_until
 from workstation.core.anatomy import DEFAULT_ANATOMY, ray_hit_lesion
 
 

@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.support.browser import ARTIFACTS, free_port, side_target, wait_until
+from tests.support.browser import ARTIFACTS, side_target
+from tests.support.net import free_port
+from tests.support.wait import wait_until
 
 TOKEN = "replay-test-token-0123456789"
 VIEWPORT = {"width": 640, "height": 440}

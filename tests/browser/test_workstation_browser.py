@@ -20,8 +20,8 @@ from tests.support.browser import (
     open_viser_page,
     side_target,
     take_control_and_enable,
-    wait_until,
 )
+from tests.support.wait import wait_until
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import sys
 import threading
 from pathlib import Path
 
-from tests.hardware.peers import wait_until
+from tests.support.wait import wait_until
 from workstation.hardware.cable_config import CableConfig
 
 ROOT = Path(__file__).resolve().parents[2]

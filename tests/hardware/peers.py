@@ -9,26 +9,14 @@ import socket
 import subprocess
 import sys
 import threading
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TypeVar
 
+from tests.support.wait import wait_until
+
 ROOT = Path(__file__).resolve().parents[2]
 T = TypeVar("T")
-
-
-def wait_until(pred: Callable[[], T], timeout_s: float, what: str, state: Callable[[], object] | None = None) -> T:
-    """Poll ``pred`` until truthy; fail naming ``what`` (and ``state()``, what was seen) after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = pred()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            seen = f"; last seen: {state()}" if state is not None else ""
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}{seen}")
-        time.sleep(0.005)
 
 
 class Peer:
@@ -122,9 +110,3 @@ tpdo_event_timer_ms = 4  # status every other control period at 500 Hz: the meas
 status_timeout_s = 0.5
 heartbeat_timeout_s = 1.0
 """
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])

@@ -11,7 +11,7 @@ from typing import TypeVar
 
 import pytest
 
-from tests.hardware.peers import wait_until
+from tests.support.wait import wait_until
 from workstation.hardware.base import LinkState
 from workstation.hardware.cable_canopen import CanopenCable
 from workstation.hardware.cable_config import CableConfig

@@ -17,16 +17,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.hardware.peers import (
-    Peer,
-    cable_peer,
-    free_port,
-    hardware_toml,
-    unique_endpoints,
-    ur_peer,
-    ur_stats,
-    wait_until,
-)
+from tests.hardware.peers import Peer, cable_peer, hardware_toml, unique_endpoints, ur_peer, ur_stats
+from tests.support.net import free_port
+from tests.support.wait import wait_until
 from workstation.core.anatomy import DEFAULT_ANATOMY
 from workstation.hardware.config import load_hardware_config
 from workstation.service.control_service import ControlService
@@ -78,7 +71,7 @@ def _links_ready(svc: ControlProcess) -> bool:
 
 
 def _start_moving(svc: ControlProcess, dx_m: float = 0.003) -> np.ndarray:
-    wait_until(lambda: _links_ready(svc), 15, "both links ready", lambda: _seen(svc))
+    wait_until(lambda: _links_ready(svc), 15, "both links ready", state=lambda: _seen(svc))
     svc.take_control(A)
     svc.enable(A)
     snap = svc.snapshot()
@@ -129,7 +122,7 @@ def test_a_rest_path_is_followed_on_the_peers_like_in_simulation(rig: Rig) -> No
     from workstation.api.server import ApiServer
 
     svc = rig.svc
-    wait_until(lambda: _links_ready(svc), 15, "both links ready", lambda: _seen(svc))
+    wait_until(lambda: _links_ready(svc), 15, "both links ready", state=lambda: _seen(svc))
     token = "t" * 32
     api = ApiServer(create_app(svc, token, lease_timeout_s=30.0, scene_port=0), "127.0.0.1", free_port())
     api.start()

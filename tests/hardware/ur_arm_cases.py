@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tests.support.wait import stays_false, wait_until
 from workstation.hardware.base import ArmState, LinkState
 from workstation.hardware.ur_arm import UrRtdeArm, enable_refusal
 from workstation.hardware.ur_arm_config import UrArmConfig
@@ -28,16 +29,6 @@ from workstation.hardware.ur_arm_config import UrArmConfig
 TOLERANT: dict[str, Any] = {"rt_priority": 10, "stale_periods": 50, "watchdog_min_hz": 2.0}
 Q0 = (0.1, -1.4, 1.3, -1.2, -1.5, 0.2)
 Q0_ARG = ",".join(map(str, Q0))
-
-
-def wait_until(pred: Any, timeout_s: float, poll_s: float = 0.0005) -> bool:
-    """Poll ``pred()`` until it is true or ``timeout_s`` passes; its last value."""
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            return bool(pred())
-        time.sleep(poll_s)
-    return True
 
 
 def stream(arm: UrRtdeArm, targets: np.ndarray, period_s: float) -> list[float]:
@@ -185,7 +176,7 @@ def test_servoj_stream_is_followed_within_one_period(ur_peers: Any, arms: Any, t
     targets = sine_targets(np.array(Q0), 300, period)
     stream(arm, targets, period)
     assert arm.state().link == LinkState.MOVING, (arm.state().fault, _timing(peer.stats()))
-    assert wait_until(lambda: peer.stats()["trajectory_rows"] > 0, 1.0)
+    wait_until(lambda: peer.stats()["trajectory_rows"] > 0, 1.0, "the peer's trajectory log", poll_s=0.0005)
     d = peer.dump(tmp_path / "peer.json")
     assert d["servoj_packets"] == arm.commands_sent == len(targets), _timing(d)
     assert d["servoj_unseen"] == 0  # no register write hides a servoJ from the script
@@ -219,14 +210,16 @@ def test_robot_watchdog_stops_the_arm_when_the_driver_goes_quiet(ur_peers: Any, 
     period = arm.config.period_s
     stream(arm, sine_targets(np.array(Q0), 100, period), period)
     t_quiet = time.monotonic()  # the loop stalls while MOVING: no command, no kick
-    assert wait_until(lambda: peer.stats()["watchdog_stops"] != [], 2.0, poll_s=0.01)
+    wait_until(
+        lambda: peer.stats()["watchdog_stops"] != [], 2.0, "the peer's watchdog to stop the program", poll_s=0.01
+    )
     st = peer.stats()
     stop = st["watchdog_stops"][0]
     assert stop["quiet_s"] >= 1 / 2.0
     assert stop["t"] - t_quiet < 1 / 2.0 + 0.2  # fired about one watchdog period after the last input
     assert st["runtime_state"] == 1 and not st["servoing"]
     q_stopped = st["q"]
-    assert wait_until(lambda: arm.state().link == LinkState.FAULT, 1.0)
+    wait_until(lambda: arm.state().link == LinkState.FAULT, 1.0, "the arm link fault", poll_s=0.0005)
     assert "control script not running" in arm.state().fault
     arm.command(np.array(q_stopped))  # ignored while FAULT
     assert peer.stats()["q"] == q_stopped  # the arm stays halted
@@ -285,7 +278,7 @@ def test_a_silent_peer_faults_after_stale_periods(ur_peers: Any, arms: Any) -> N
     assert arm.state().link == LinkState.READY, arm.state().fault
     peer.proc.send_signal(signal.SIGSTOP)  # the peer stops sending but keeps its sockets open
     try:
-        assert wait_until(lambda: _proc_state(peer.proc.pid) == "T", 2.0)
+        wait_until(lambda: _proc_state(peer.proc.pid) == "T", 2.0, "the peer stopped (SIGSTOP)", poll_s=0.0005)
         arm.state()  # take in whatever was in flight (loopback: already delivered)
         last = arm.state().stamp_s  # estimated arrival of the last package [s]
         while time.monotonic() < last + 2 * arm.config.period_s + 1e-4:
@@ -320,7 +313,7 @@ def test_protective_stop_shows_refuses_and_is_resumable(ur_peers: Any, arms: Any
     targets = sine_targets(np.array(Q0), 100, period)
     stream(arm, targets, period)
     assert peer.dashboard("peer protective stop") == "peer: protective stop"
-    assert wait_until(lambda: arm.state().link == LinkState.FAULT, 1.0)
+    wait_until(lambda: arm.state().link == LinkState.FAULT, 1.0, "the arm link fault", poll_s=0.0005)
     s = arm.state()
     assert s.safety_mode == "protective_stop"
     assert "protective stop" in s.fault
@@ -340,7 +333,7 @@ def test_protective_stop_shows_refuses_and_is_resumable(ur_peers: Any, arms: Any
     np.testing.assert_allclose(s.q_rad, q_stopped)
     back = sine_targets(np.asarray(s.q_rad), 50, period, amp=0.01)
     stream(arm, back, period)
-    assert wait_until(lambda: np.allclose(peer.stats()["q"], back[-1]), 1.0)
+    wait_until(lambda: np.allclose(peer.stats()["q"], back[-1]), 1.0, "the peer at the last target", poll_s=0.0005)
     assert peer.stats()["servoj_packets"] == sent + len(back)
 
 
@@ -350,7 +343,7 @@ def test_reset_after_the_peer_restarts_reconnects(ur_peers: Any, arms: Any) -> N
     arm.connect()
     assert arm.state().link == LinkState.READY
     peer.kill()
-    assert wait_until(lambda: arm.state().link == LinkState.FAULT, 1.0)
+    wait_until(lambda: arm.state().link == LinkState.FAULT, 1.0, "the arm link fault", poll_s=0.0005)
     arm.reset()  # nobody there yet: stays FAULT, saying so
     s = arm.state()
     assert s.link == LinkState.FAULT and "cannot reach" in s.fault
@@ -371,7 +364,7 @@ def test_command_refuses_nan_and_wrong_shape_sending_nothing(ur_peers: Any, arms
     arm.connect()
     period = arm.config.period_s
     stream(arm, sine_targets(np.array(Q0), 5, period), period)
-    assert wait_until(lambda: peer.stats()["servoj_packets"] == 5, 1.0)
+    wait_until(lambda: peer.stats()["servoj_packets"] == 5, 1.0, "5 servoJ packets at the peer", poll_s=0.0005)
     bad = np.array(Q0)
     bad[2] = np.nan
     arm.command(bad)  # must not raise
@@ -384,7 +377,7 @@ def test_command_refuses_nan_and_wrong_shape_sending_nothing(ur_peers: Any, arms
     arm.command(np.zeros(5))
     assert "shape (6,)" in arm.state().fault
     t = time.monotonic()
-    assert not wait_until(lambda: peer.stats()["servoj_packets"] != 5, 0.05, poll_s=0.01)
+    assert stays_false(lambda: peer.stats()["servoj_packets"] != 5, 0.05, poll_s=0.01)
     assert time.monotonic() - t >= 0.05
     assert peer.stats()["servoj_packets"] == 5
 
@@ -437,7 +430,7 @@ def test_hold_stops_servoing_and_streaming_resumes(ur_peers: Any, arms: Any) -> 
     st = peer.stats()
     assert not st["servoing"] and st["commands"].get("16") == 1  # servoStop
     kicks = arm.keepalive_kicks
-    assert wait_until(lambda: arm.keepalive_kicks > kicks + 10, 1.0)
+    wait_until(lambda: arm.keepalive_kicks > kicks + 10, 1.0, "ten more keep-alive kicks", poll_s=0.0005)
     assert peer.stats()["watchdog_stops"] == []
     q_held = np.asarray(arm.state().q_rad)
     np.testing.assert_allclose(q_held, peer.stats()["q"])

@@ -7,7 +7,7 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from tests.hardware.cable_peer_process import PeerProcess
-from tests.hardware.peers import wait_until
+from tests.support.wait import wait_until
 from workstation.hardware.base import LinkState
 from workstation.hardware.cable_canopen import CanopenCable
 from workstation.peers.cable_peer import main

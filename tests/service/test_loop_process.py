@@ -8,27 +8,19 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.support.wait import wait_until
 from workstation.core.anatomy import DEFAULT_ANATOMY
 from workstation.service.docking import docked_q
 from workstation.service.errors import NotHolderError, ServiceError
 from workstation.service.loop_process import ControlProcess
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.005)
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +49,7 @@ def test_requests_and_state_cross_the_process_boundary(proc: ControlProcess) -> 
     proc.enable("a")
     target = np.asarray(first.model_tip_m) + [0.0, 0.002, 0.0]
     proc.set_target("a", target)
-    _wait(lambda: float(np.linalg.norm(proc.snapshot().model_tip_m - target)) < 1e-4, 10, "the tip at the target")
+    wait_until(lambda: float(np.linalg.norm(proc.snapshot().model_tip_m - target)) < 1e-4, 10, "the tip at the target")
     snap = proc.snapshot()
     assert snap.enabled and snap.holder == "a" and snap.status == "solved"
     np.testing.assert_allclose(snap.target_m, target, atol=1e-12)
@@ -69,11 +61,11 @@ def test_requests_and_state_cross_the_process_boundary(proc: ControlProcess) -> 
     with pytest.raises(ServiceError, match="tip_speed"):
         proc.update_settings("a", tip_speed_max_m_s=-1.0)
     path_id = proc.run_path("a", [snap.model_tip_m, snap.model_tip_m + [0.0, 0.0, 0.001]], 0.005)
-    _wait(lambda: proc.path_outcome(path_id) is not None, 10, "the path's end")
+    wait_until(lambda: proc.path_outcome(path_id) is not None, 10, "the path's end")
     assert proc.path_outcome(path_id) == ("done", 1.0)
     proc.release_control("a")
     assert proc.holder is None
-    _wait(lambda: not proc.snapshot().enabled, 2, "motion disabled on release")
+    wait_until(lambda: not proc.snapshot().enabled, 2, "motion disabled on release")
 
 
 def test_estop_flag_latches_without_the_pipe(proc: ControlProcess) -> None:
@@ -81,14 +73,14 @@ def test_estop_flag_latches_without_the_pipe(proc: ControlProcess) -> None:
     proc.enable("a")
     before = proc.snapshot().seq
     proc._ring.request_estop()  # only the shared-memory flag, as if the pipe were stuck
-    _wait(lambda: proc.snapshot().estop, 2, "the e-stop latched")
+    wait_until(lambda: proc.snapshot().estop, 2, "the e-stop latched")
     latched = next(s for s in proc.snapshots_since(before) if s.estop)
     assert latched.seq - before <= 2  # within the next two periods
     assert not latched.enabled and latched.mode == "estop"
     with pytest.raises(ServiceError, match="reset it first"):
         proc.enable("a")
     proc.reset_estop("a")
-    _wait(lambda: not proc.snapshot().estop, 2, "the reset")
+    wait_until(lambda: not proc.snapshot().estop, 2, "the reset")
     proc.enable("a")
     assert proc.snapshot().estop is False
 
@@ -96,7 +88,7 @@ def test_estop_flag_latches_without_the_pipe(proc: ControlProcess) -> None:
 def test_a_dead_control_process_is_reported_and_refuses_requests(proc: ControlProcess) -> None:
     assert proc.pid is not None
     os.kill(proc.pid, signal.SIGKILL)
-    _wait(lambda: not proc.running, 5, "the child to die")
+    wait_until(lambda: not proc.running, 5, "the child to die")
     snap = proc.snapshot()
     assert snap.mode == "estop" and not snap.enabled and "exited" in snap.fault
     with pytest.raises(ServiceError, match="not running"):
@@ -110,10 +102,10 @@ def test_a_stalled_loop_is_reported(proc: ControlProcess) -> None:
     assert proc.pid is not None
     os.kill(proc.pid, signal.SIGSTOP)  # frozen, as if something held its GIL
     try:
-        _wait(lambda: "stalled" in proc.snapshot().fault, 3, "the stall to show")
+        wait_until(lambda: "stalled" in proc.snapshot().fault, 3, "the stall to show")
     finally:
         os.kill(proc.pid, signal.SIGCONT)
-    _wait(lambda: proc.snapshot().fault == "", 3, "the loop back")
+    wait_until(lambda: proc.snapshot().fault == "", 3, "the loop back")
 
 
 def test_the_child_stops_when_its_parent_dies(q0: list[float], tmp_path: Path) -> None:
@@ -155,7 +147,7 @@ def test_the_child_stops_when_its_parent_dies(q0: list[float], tmp_path: Path) -
             with open(f"/proc/{child_pid}/stat") as f:
                 return f.read().split()[2] == "Z"
 
-        _wait(gone, 5, "the orphaned control process to exit")
+        wait_until(gone, 5, "the orphaned control process to exit")
     finally:
         parent.kill()
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -13,6 +12,7 @@ import urllib.request
 from pathlib import Path
 
 from tests.service.pollers import pollers
+from tests.support.net import free_port
 from workstation.app.cli import build_parser
 from workstation.core.realtime import running_in_vm
 
@@ -44,15 +44,9 @@ def test_serve_refuses_a_cpu_it_cannot_use() -> None:
     assert "Traceback" not in r.stderr
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_serve_prints_the_url_and_exits_cleanly_on_sigint(tmp_path: Path) -> None:
-    port = _free_port()
-    api_port = _free_port()
+    port = free_port()
+    api_port = free_port()
     token_file = tmp_path / "cfg" / "token"
     env = {k: v for k, v in os.environ.items() if k != "WORKSTATION_TOKEN"}
     env["WORKSTATION_TOKEN_FILE"] = str(token_file)

@@ -8,27 +8,19 @@ and lease rules as for a mouse action (e.g. ``drag_gizmo``: drag start, update, 
 
 from __future__ import annotations
 
-import socket
-import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from tests.support.wait import wait_until
 from workstation.core.types import FloatArray
 
 #: Screenshots of the browser tests.
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 #: The init script that remembers viser's websocket worker as ``window.__viserWorker``.
 VISER_HOOK = Path(__file__).with_name("viser_hook.js").read_text(encoding="utf-8")
-
-
-def free_port() -> int:
-    """A TCP port on the loopback that is free now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def open_viser_page(ctx: Any, url: str, timeout_ms: float = 20_000, init_scripts: Iterable[str] = ()) -> Any:
@@ -65,19 +57,6 @@ def drag_gizmo(page: Any, position_m: FloatArray) -> None:
 def click_button(page: Any, name: str) -> None:
     """Click the GUI button labelled exactly ``name``."""
     page.get_by_role("button", name=name, exact=True).click()
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float, what: str, page: Any = None, poll_s: float = 0.02) -> None:
-    """Poll ``cond`` every ``poll_s``; with a page, wait through Playwright so its event callbacks
-    run meanwhile. Raises ``AssertionError`` after ``timeout_s``."""
-    t0 = time.monotonic()
-    while not cond():
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        if page is not None:
-            page.wait_for_timeout(poll_s * 1e3)
-        else:
-            time.sleep(poll_s)
 
 
 def take_control_and_enable(page: Any, service: Any) -> str:
