@@ -141,7 +141,7 @@ def test_a_rest_path_is_followed_on_the_peers_like_in_simulation(rig: Rig) -> No
             lambda: (p := _call(f"{base}/paths/{posted['id']}", token))["state"] in ("done", "stopped") and p,
             30,
             "the path's end",
-            lambda: _seen(svc),
+            state=lambda: _seen(svc),
         )
         seen = svc.snapshots_since(start)
         faults = sorted({s.fault for s in seen if s.fault})
@@ -218,7 +218,7 @@ def test_a_protective_stop_stops_motion_and_the_operator_resumes(rig: Rig) -> No
         dash.sendall(b"peer protective stop\n")
         dash.recv(1024)
     stopped = wait_until(
-        lambda: "protective" in (s := svc.snapshot()).fault and s, 5, "the protective stop", lambda: _seen(svc)
+        lambda: "protective" in (s := svc.snapshot()).fault and s, 5, "the protective stop", state=lambda: _seen(svc)
     )
     assert not stopped.enabled
     with pytest.raises(ServiceError, match="protective"):
