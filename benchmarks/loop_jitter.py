@@ -1,4 +1,4 @@
-"""Loop jitter with two browsers connected and a target being dragged (issue 3, benchmark 6).
+"""Loop jitter with two browsers connected and a target being dragged.
 
 Starts the workstation (control service + viser scene, ``start_workstation``) in a child
 process at ``--rate`` Hz, opens ``--clients`` headless Chromium browsers (Debian's
@@ -409,7 +409,11 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
                 t_end = time.monotonic() + args.seconds
                 with host_steal.StealMeter() as steal:
                     while time.monotonic() < t_end:
-                        (pages[0].wait_for_timeout if pages else time.sleep)(min(1.0, t_end - time.monotonic()) * 1e3)
+                        wait_s = min(1.0, t_end - time.monotonic())
+                        if pages:
+                            pages[0].wait_for_timeout(wait_s * 1e3)
+                        else:
+                            time.sleep(max(0.0, wait_s))
                 child.mark("measure_end")
                 wall["measure_end"] = time.time() * 1e3
                 sends = dragger.evaluate(_STOP_DRAG) if dragger is not None else []
