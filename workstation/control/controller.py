@@ -1,15 +1,16 @@
-"""One control step: FK → Jacobians → constraint rows → QP (piqp) → Δq (brief §4).
+"""One control step: linearize → tasks and constraints → QP (piqp) → Δq, checked (brief §4).
 
 Per period, for ``k = 1..K`` re-linearizations (default K = 1, the report's scheme):
 
-1. ``p_tip(q_k)``, ``J_tip(q_k)`` of the fitted model, the closest shaft point to the RCM.
-2. ``Δpos = p_target − p_tip(q_k)``.
-3. ``Δq_k = argmin ‖J Δq − Δpos‖² + ‖W Δq‖²`` s.t. every constraint's rows and boxes.
-4. ``q_{k+1} = q_k + Δq_k``.
+1. ``model.linearize(q_k)``: tip, Jacobians, the shaft point closest to the RCM (``StepContext``).
+2. Each task (``control.tasks``) gives its weighted rows ``(A, b)``, each constraint
+   (``control.constraints``) its rows or box.
+3. ``Δq_k = argmin Σ ‖A Δq − b‖² + ‖W Δq‖²`` s.t. every row and box; ``q_{k+1} = q_k + Δq_k``.
 
 Velocity and tip-speed budgets are counted from the start of the period, so K > 1 refines the
 linearization without moving faster. If any solve fails, the whole step holds: ``q_next = q``
-and the result says why (a failed or infeasible solve never moves the robot).
+and the result says why (a failed or infeasible solve never moves the robot). A solved step is
+checked on the true kinematics and shortened if the linearization let it go too far.
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ from workstation.control.constraints.base import BoxConstraint, RowConstraint
 from workstation.control.constraints.rcm import LINEARIZATION_MARGIN, perpendicular_basis, reference_direction
 from workstation.control.entry import checked_entry
 from workstation.control.qp import PiqpSolver, QpProblem, QpStatus
+from workstation.control.tasks import Posture, RcmCentering, Regularization, TipTracking
+from workstation.control.tasks.base import DiagonalTask, RowTask
 from workstation.core.types import FloatArray
 from workstation.kinematics import ur5
 from workstation.kinematics.coupled import RobotModel
@@ -86,14 +89,10 @@ class ControllerSettings:
         joint_speed_max_rad_s: UR5 joint speed limits (≤ the hardware's 180 °/s).
         cable_speed_max_m_s: cable speed limit.
         entry_cone_deg: largest tilt of the shaft from the entry axis.
-        rcm_centering_weight: w_c of the secondary task ``w_c ‖E (c + J_c Δq − r)‖²`` that keeps
-            the shaft centered in the hole (E: the two directions ⟂ the shaft); the ε polygon
-            stays the hard bound. 1 mm of RCM offset costs like w_c mm of tip error.
-        posture_weight: w_p of the null-space posture task that gently pulls the cable toward
-            ``cable_preferred_m`` and the RCM toward the middle of the straight shaft, at the rate
-            ``posture_gain_per_s``: ``w_p ‖Δq_sdm − k dt (q_pref − q_sdm)‖² + w_p ‖(∂s/∂q) Δq −
-            k dt (s_mid − s)‖²``. It keeps the snake off the straight pose, where bending has no
-            first-order effect on the tip's distance from the RCM, and the shaft off its ends.
+        rcm_centering_weight: w_c of the task keeping the shaft centered in the hole
+            (``tasks.RcmCentering``); the ε polygon stays the hard bound.
+        posture_weight: w_p of the task pulling the cable toward ``cable_preferred_m`` and the
+            RCM toward the middle of the straight shaft (``tasks.Posture``).
         cable_preferred_m: the cable value the posture task pulls toward.
         posture_gain_per_s: k, the posture task's rate.
         posture_speed_max_m_s: cap on the posture task's pull (cable and insertion alike).
@@ -217,12 +216,22 @@ class Controller:
             SingularityMargins(0.1),
         ]
         self.n_rows = sum(c.n_rows for c in self.row_constraints)
-        self._wp_e_cable = s.posture_weight * np.eye(7)[6:7]
+        #: The least-squares tasks, in the order their rows are stacked (the tip first).
+        self.tasks: list[RowTask] = [
+            TipTracking(),
+            RcmCentering(s.rcm_centering_weight),
+            Posture(
+                s.posture_weight,
+                s.cable_preferred_m,
+                0.5 * tool.shaft_len_m,
+                s.posture_gain_per_s,
+                s.posture_speed_max_m_s,
+            ),
+        ]
+        self.regularization: DiagonalTask = Regularization(s.weights)
         #: A step whose true RCM distance exceeds this is shortened. The rows' polygon has its
         #: vertices at 98 % of ε (``rcm.LINEARIZATION_MARGIN``); the guard sits halfway to ε.
         self._rcm_guard_m = s.eps_m * (1.0 - 0.5 * LINEARIZATION_MARGIN)
-        self._s_mid = 0.5 * tool.shaft_len_m
-        self.W = np.asarray(s.weights, dtype=float)
         self.solver = PiqpSolver(7, self.n_rows)
 
     def set_entry(self, rcm_m: Sequence[float] | FloatArray, entry_axis: Sequence[float] | FloatArray) -> None:
@@ -265,18 +274,12 @@ class Controller:
         for b in boxes[1:]:
             x_lo = np.maximum(x_lo, b.lo)
             x_hi = np.minimum(x_hi, b.hi)
-        # Tasks: the tip (3 rows), the RCM centering (2 rows), the posture (2 rows).
-        S = self.settings
-        wc = S.rcm_centering_weight
-        wp = S.posture_weight
-        k = S.posture_gain_per_s
-        v = S.posture_speed_max_m_s * dt_s
-        d_cable = min(max(k * dt_s * (S.cable_preferred_m - float(q[6])), -v), v)
-        d_shaft = min(max(k * dt_s * (self._s_mid - cp.s), -v), v)
-        EM = wc * (E @ cp.J_c_u) if cp.J_c_u is not None else wc * (E @ np.column_stack((cp.J_c, cp.u)))
-        J = np.concatenate((st.J_tip, EM[:, :7], self._wp_e_cable, wp * cp.ds_dq[None, :]))
-        d = np.concatenate((target_m - st.p_tip, EM[:, 7], (wp * d_cable, wp * d_shaft)))
-        prob = QpProblem(J=J, dpos=d, W=self.W, G=G, lo=lo, hi=hi, x_lo=x_lo, x_hi=x_hi)
+        # The tasks' weighted rows (A, b), stacked in order, and the regularization's diagonal.
+        task_A, task_b = zip(*[t.rows(ctx) for t in self.tasks], strict=True)
+        J = np.concatenate(task_A)
+        d = np.concatenate(task_b)
+        W = self.regularization.weights(ctx)
+        prob = QpProblem(J=J, dpos=d, W=W, G=G, lo=lo, hi=hi, x_lo=x_lo, x_hi=x_hi)
         return prob, ctx
 
     def step(self, q: FloatArray, target_m: FloatArray, dt_s: float) -> StepResult:
