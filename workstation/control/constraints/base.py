@@ -22,7 +22,7 @@ from workstation.kinematics.coupled import ClosestPoint, CoupledState
 
 
 class StepContext(NamedTuple):
-    """Everything a constraint may need at one linearization point (world frame, SI).
+    """Everything a constraint or a task may need at one linearization point (world frame, SI).
 
     Attributes:
         q: the linearization point. Shape (7,).

@@ -43,7 +43,7 @@ class TipSpeed:
         """``(U, b)``: the rows' orthonormal frame (shape (3, 3)) and per-row bounds [m] (shape (3,))."""
         v_dt = (1.0 - LINEARIZATION_MARGIN) * self.max_speed_m_s * ctx.dt_s
         if ctx.target_m is not None:
-            # Written out in floats: this runs every period and small numpy calls cost ~1 µs each.
+            # Written out in floats: this runs every period, and small numpy calls cost more than the arithmetic.
             t, p0 = ctx.target_m, ctx.tip_start_m
             wx, wy, wz = float(t[0] - p0[0]), float(t[1] - p0[1]), float(t[2] - p0[2])
             norm = math.sqrt(wx * wx + wy * wy + wz * wz)
