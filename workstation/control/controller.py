@@ -264,10 +264,11 @@ class Controller:
             E=E,
             target_m=target_m,
         )
-        rows = [c.rows(ctx) for c in self.row_constraints]
-        G = np.concatenate([r.G for r in rows])
-        lo = np.concatenate([r.lo for r in rows])
-        hi = np.concatenate([r.hi for r in rows])
+        # Each row constraint's (G, lo, hi), stacked in order (zip transposes the list of rows).
+        con_G, con_lo, con_hi = zip(*[c.rows(ctx) for c in self.row_constraints], strict=False)
+        G = np.concatenate(con_G)
+        lo = np.concatenate(con_lo)
+        hi = np.concatenate(con_hi)
         boxes = [c.box(ctx) for c in self.box_constraints]
         x_lo = boxes[0].lo
         x_hi = boxes[0].hi
@@ -275,7 +276,7 @@ class Controller:
             x_lo = np.maximum(x_lo, b.lo)
             x_hi = np.minimum(x_hi, b.hi)
         # The tasks' weighted rows (A, b), stacked in order, and the regularization's diagonal.
-        task_A, task_b = zip(*[t.rows(ctx) for t in self.tasks], strict=True)
+        task_A, task_b = zip(*[t.rows(ctx) for t in self.tasks], strict=False)
         J = np.concatenate(task_A)
         d = np.concatenate(task_b)
         W = self.regularization.weights(ctx)
