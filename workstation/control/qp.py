@@ -8,8 +8,9 @@ The problem (report eq. 7, with ``Δpos = desired − actual``, brief §4):
 is built in SI units (``QpProblem``) apart from being solved (style: build apart from solving,
 so it can be tested without a solver). ``PiqpSolver`` then solves it in *millimetres*: with
 ``x = 1000 Δq`` (mrad, mm of cable) the objective reads ``‖J x − Δpos_mm‖² + ‖W x‖²`` and the
-rows ``G x ≤ 1000 h``. In SI the cost is ~1e-6 and piqp's default tolerances stop ~10 % of a
-step short of the optimum (architecture doc); in mm the solution is accurate to ~1e-9 mm.
+rows ``G x ≤ 1000 h``. In SI the cost is tiny and piqp's default tolerances stop well short of
+the optimum; in mm it solves to the tolerances set below (checked against an exact KKT solution
+in the tests).
 
 piqp solves ``min ½ xᵀ P x + cᵀ x`` with ``P = JᵀJ + WᵀW``, ``c = −Jᵀ Δpos`` (half the cost). The solver is
 set up once for a shape (n = 7 variables, k rows) and ``update``\\d every frame.
@@ -149,8 +150,7 @@ class PiqpSolver:
         s.settings.eps_abs = 1e-9
         s.settings.eps_rel = 1e-10
         s.settings.verbose = False
-        # The problem's scaling changes little from frame to frame (measured: −3 µs a solve, the
-        # answer within 3e-11 mm of a fresh preconditioning).
+        # The problem's scaling changes little from frame to frame: keep the preconditioner.
         s.settings.preconditioner_reuse_on_update = True
         return s
 

@@ -14,7 +14,8 @@ import math
 
 import numpy as np
 
-from workstation.control.constraints.base import Rows, StepContext
+from workstation.control.constraints.base import Rows
+from workstation.control.linearization import StepContext
 
 _INF1 = np.array([np.inf])
 _INF1.flags.writeable = False

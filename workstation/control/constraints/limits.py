@@ -15,7 +15,8 @@ import math
 
 import numpy as np
 
-from workstation.control.constraints.base import Box, StepContext, relax_hi, relax_lo
+from workstation.control.constraints.base import Box, relax_hi, relax_lo
+from workstation.control.linearization import StepContext
 
 
 def _check_pair(name: str, lo: np.ndarray, hi: np.ndarray) -> None:

@@ -18,7 +18,8 @@ import math
 
 import numpy as np
 
-from workstation.control.constraints.base import Rows, StepContext
+from workstation.control.constraints.base import Rows
+from workstation.control.linearization import StepContext
 
 #: Fraction of ε held back for the second-order (linearization) error of a step.
 LINEARIZATION_MARGIN = 0.02

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from workstation.control.constraints.base import Rows, StepContext
+from workstation.control.constraints.base import Rows
+from workstation.control.linearization import StepContext
 
 
 class ShaftRange:

@@ -20,7 +20,8 @@ import math
 
 import numpy as np
 
-from workstation.control.constraints.base import Rows, StepContext, relax_hi, relax_lo
+from workstation.control.constraints.base import Rows, relax_hi, relax_lo
+from workstation.control.linearization import StepContext
 
 #: Fraction of the limit held back for the linearization error.
 LINEARIZATION_MARGIN = 0.01

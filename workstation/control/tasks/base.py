@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from typing import NamedTuple, Protocol
 
-from workstation.control.constraints.base import StepContext
+from workstation.control.linearization import StepContext
 from workstation.core.types import FloatArray
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from workstation.control.constraints.base import StepContext
+from workstation.control.linearization import StepContext
 from workstation.control.tasks.base import TaskRows
 
 

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from workstation.control.constraints.base import StepContext
+from workstation.control.linearization import StepContext
 from workstation.core.types import FloatArray
 
 
