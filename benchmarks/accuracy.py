@@ -13,10 +13,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from workstation.control.docking import DockingError
-from workstation.headless.random_scenarios import random_scenario
-from workstation.headless.scenario import load_scenario, parse_scenario
-from workstation.headless.simulate import SimulationError, run
+from workstation.control import DockingError
+from workstation.headless import SimulationError, load_scenario, parse_scenario, random_scenario, run
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "assets" / "scenarios"
 

@@ -31,8 +31,8 @@ from urllib.parse import urlparse
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from workstation.api.auth import load_or_create_token  # noqa: E402
-from workstation.core.realtime import IDLE_POLL_CHOICES  # noqa: E402
+from workstation.api import load_or_create_token  # noqa: E402
+from workstation.core import IDLE_POLL_CHOICES  # noqa: E402
 
 
 class Conn:
@@ -139,8 +139,9 @@ def _host(args: argparse.Namespace) -> int:
     import subprocess
     import threading
 
-    from workstation.app.serve import SERVER_RT_PRIORITY, raise_priority, start_workstation
-    from workstation.core.realtime import resolve_idle_poll
+    from workstation.app import start_workstation
+    from workstation.app.serve import SERVER_RT_PRIORITY, raise_priority
+    from workstation.core import resolve_idle_poll
 
     def free() -> int:
         with socket.socket() as sk:

@@ -29,10 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from workstation.hardware.base import LinkState
-from workstation.hardware.cable_canopen import CanopenCable
-from workstation.hardware.cable_config import CableConfig
-from workstation.peers.cable_peer import CablePeer
+from workstation.hardware import CableConfig, CanopenCable, LinkState
+from workstation.peers import CablePeer
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -51,7 +51,7 @@ import numpy as np
 
 from tests.support import chromium
 from tests.support.browser import click_button, open_viser_page
-from workstation.core.realtime import IDLE_POLL_CHOICES, default_loop_cpu, other_cpus, resolve_idle_poll
+from workstation.core import IDLE_POLL_CHOICES, default_loop_cpu, other_cpus, resolve_idle_poll
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import host_steal  # noqa: E402  (benchmarks/host_steal.py)
@@ -138,7 +138,8 @@ def _child(args: argparse.Namespace) -> None:
     """
     import socket
 
-    from workstation.app.serve import SERVER_RT_PRIORITY, raise_priority, start_workstation
+    from workstation.app import start_workstation
+    from workstation.app.serve import SERVER_RT_PRIORITY, raise_priority
 
     priority = raise_priority() if not args.no_nice else "nice 0"
     with socket.socket() as s:
@@ -242,7 +243,7 @@ def _trivial_loop(args: argparse.Namespace) -> None:
     """The machine's own floor: a loop that only sleeps to its deadlines (same schedule and
     SCHED_FIFO priority as the control loop, ~150 µs of work a period), for ``--seconds``."""
 
-    from workstation.core.realtime import IdlePoller, default_loop_cpu, pin_to_cpu, try_fifo
+    from workstation.core import IdlePoller, default_loop_cpu, pin_to_cpu, try_fifo
 
     cpu = args.loop_cpu if args.loop_cpu is not None or not args.idle_poll else default_loop_cpu()
     if cpu is not None:

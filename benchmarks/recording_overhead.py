@@ -35,10 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from workstation.headless.scenario import SEED_SCENARIO, load_scenario
-from workstation.recording.manager import RecordingManager
-from workstation.service.loop_process import ControlProcess
-from workstation.service.port import ControlPort
+from workstation.headless import SEED_SCENARIO, load_scenario
+from workstation.recording import RecordingManager
+from workstation.service import ControlPort, ControlProcess
 
 
 class Collector:
@@ -92,7 +91,7 @@ def main() -> None:
 
     import viser
 
-    from workstation.scene.viewer import SceneViewer
+    from workstation.scene import SceneViewer
 
     svc = ControlProcess(rate_hz=args.rate)
     svc.start()

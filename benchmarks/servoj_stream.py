@@ -44,7 +44,7 @@ if str(ROOT) not in sys.path:
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import host_steal  # noqa: E402  (benchmarks/host_steal.py)
 
-from workstation.core.realtime import (  # noqa: E402
+from workstation.core import (  # noqa: E402
     IDLE_POLL_CHOICES,
     IdlePoller,
     default_loop_cpu,
@@ -52,9 +52,7 @@ from workstation.core.realtime import (  # noqa: E402
     resolve_idle_poll,
     scheduled,
 )
-from workstation.hardware.base import LinkState  # noqa: E402
-from workstation.hardware.ur_arm import UrRtdeArm  # noqa: E402
-from workstation.hardware.ur_arm_config import UrArmConfig  # noqa: E402
+from workstation.hardware import LinkState, UrArmConfig, UrRtdeArm  # noqa: E402
 
 Q0 = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 AMP_RAD = 0.2

@@ -16,12 +16,9 @@ import time
 
 import numpy as np
 
-from workstation.control.controller import Controller
-from workstation.control.docking import dock
-from workstation.control.trajectory import Polyline
-from workstation.headless.scenario import SEED_SCENARIO, load_scenario
-from workstation.kinematics.coupled import RobotModel
-from workstation.kinematics.snake import load_default
+from workstation.control import Controller, Polyline, dock
+from workstation.headless import SEED_SCENARIO, load_scenario
+from workstation.kinematics import RobotModel, load_default
 
 
 def measure(n_steps: int) -> dict[str, np.ndarray]:

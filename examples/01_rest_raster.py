@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from workstation.api.auth import load_or_create_token  # noqa: E402
-from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy  # noqa: E402
+from workstation.api import load_or_create_token  # noqa: E402
+from workstation.core import DEFAULT_ANATOMY, Anatomy  # noqa: E402
 
 
 def raster_over_lesion(

@@ -36,3 +36,46 @@ def test_code_carries_no_issue_numbers() -> None:
         if pat.search(line)
     ]
     assert not hits, "\n".join(hits)
+
+
+PACKAGES = (
+    "core",
+    "kinematics",
+    "control",
+    "hardware",
+    "service",
+    "recording",
+    "scene",
+    "api",
+    "headless",
+    "peers",
+    "app",
+)
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_each_package_names_its_public_face(package: str) -> None:
+    """The ``__init__`` export table, its type-checking imports and the modules agree, and every
+    exported name resolves; the docstring says in two lines what the package offers."""
+    import ast
+    import importlib
+
+    path = ROOT / "workstation" / package / "__init__.py"
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    doc = ast.get_docstring(tree) or ""
+    assert 1 <= len(doc.splitlines()) <= 2, doc
+    table = next(n for n in tree.body if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", "") == "_EXPORTS")
+    exports = ast.literal_eval(table.value)
+    typed = {
+        alias.name: node.module.rsplit(".", 1)[-1]
+        for block in tree.body
+        if isinstance(block, ast.If)
+        for node in block.body
+        if isinstance(node, ast.ImportFrom) and node.module
+        for alias in node.names
+    }
+    assert typed == exports
+    pkg = importlib.import_module(f"workstation.{package}")
+    for name, module in exports.items():
+        assert getattr(pkg, name) is getattr(importlib.import_module(f"workstation.{package}.{module}"), name)
+    assert sorted(pkg.__all__) == sorted(exports)

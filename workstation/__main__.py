@@ -2,6 +2,6 @@
 
 import sys
 
-from workstation.app.cli import main
+from workstation.app import main
 
 sys.exit(main())

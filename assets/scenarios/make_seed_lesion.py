@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workstation.core.anatomy import DEFAULT_ANATOMY
+from workstation.core import DEFAULT_ANATOMY
 
 
 def make(n_points: int = 240) -> dict[str, object]:

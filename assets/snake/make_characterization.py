@@ -29,7 +29,7 @@ _REPO_ROOT = Path(__file__).resolve().parents[2]
 if str(_REPO_ROOT) not in sys.path:  # run as a script from a checkout: use this checkout
     sys.path.insert(0, str(_REPO_ROOT))
 
-from workstation.kinematics.snake_physics import PlantParams, SnakePlant  # noqa: E402
+from workstation.kinematics import PlantParams, SnakePlant  # noqa: E402
 
 COLUMNS = ("q_sdm_m", "l_hat", "tip_x_m", "tip_y_m", "tip_z_m")
 DEFAULT_OUT = Path(__file__).resolve().parent / "characterization.csv"

@@ -17,8 +17,8 @@ from fastapi import FastAPI
 from workstation.api.context import ApiContext
 from workstation.api.errors import add_error_handlers
 from workstation.api.routes import config, control, entries, motion, pages, recordings, state
-from workstation.recording.manager import RecordingManager
-from workstation.service.port import ControlPort
+from workstation.recording import RecordingManager
+from workstation.service import ControlPort
 
 API_DESCRIPTION = """The REST and WebSocket API (FastAPI), one more target source and state reader of the service.
 

@@ -20,11 +20,10 @@ from pydantic import BaseModel
 
 from workstation.api.errors import ApiError
 from workstation.api.schemas import PathStatus
-from workstation.control.trajectory import Polyline
-from workstation.control.workspace import ToolWorkspace
-from workstation.core.state_schema import state_out
-from workstation.recording.manager import RecordingManager
-from workstation.service.port import ControlPort
+from workstation.control import Polyline, ToolWorkspace
+from workstation.core import state_out
+from workstation.recording import RecordingManager
+from workstation.service import ControlPort
 
 #: Paths whose geometry the API remembers for ``GET /paths/{id}``.
 PATHS_KEPT = 256

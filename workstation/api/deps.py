@@ -15,7 +15,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from workstation.api.context import ApiContext
 from workstation.api.errors import ApiError, error_responses
-from workstation.recording.manager import ID_PATTERN
+from workstation.recording import ID_PATTERN
 
 API_PREFIX = "/api/v1"
 CLIENT_ID_PATTERN = r"^[A-Za-z0-9_.\-]{1,64}$"

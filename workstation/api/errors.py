@@ -16,8 +16,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from workstation.api.schemas import ErrorOut
-from workstation.service.errors import NotHolderError, ServiceError
-from workstation.service.port import ControlPort
+from workstation.service import ControlPort, NotHolderError, ServiceError
 
 #: Validation errors listed in one 422 message.
 ERRORS_LISTED = 5

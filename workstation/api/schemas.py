@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from workstation.core.state_schema import StateOut
+from workstation.core import StateOut
 
 __all__ = ["StateOut"]  # the state's JSON shape, derived from ``Snapshot`` (core.state_schema)
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from workstation.core.realtime import IDLE_POLL_CHOICES
+from workstation.core import IDLE_POLL_CHOICES
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -109,8 +109,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             idle_poll=args.idle_poll,
         )
     if args.command == "simulate":
-        from workstation.headless.scenario import SEED_SCENARIO
-        from workstation.headless.simulate import main_simulate
+        from workstation.headless import SEED_SCENARIO, main_simulate
 
         if args.record and args.out is None:
             print("error: --record needs --out (the folder for frames.csv and the recordings)", file=sys.stderr)
@@ -133,7 +132,7 @@ def _dispatch(args: argparse.Namespace) -> int:
 
         return cable_peer_main(list(args.peer_args))
     if args.command == "calibrate":
-        from workstation.kinematics.calibration import calibrate_main
+        from workstation.kinematics import calibrate_main
 
         return calibrate_main(args.data, args.out)
     return 2  # pragma: no cover - argparse rejects unknown commands

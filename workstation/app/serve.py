@@ -18,14 +18,13 @@ import time
 from dataclasses import dataclass
 from types import FrameType
 
-from workstation.api.server import ApiServer
-from workstation.core.realtime import other_cpus, scheduled, threads_off_cpu
-from workstation.hardware.config import ConfigError, HardwareConfig, load_hardware_config
-from workstation.headless.scenario import SEED_SCENARIO, load_scenario
-from workstation.recording.manager import RecordingManager, default_recordings_dir
-from workstation.scene.viewer import SCENE_HZ
-from workstation.service.errors import ServiceError
-from workstation.service.loop_process import ControlProcess
+from workstation.api import ApiServer
+from workstation.core import other_cpus, scheduled, threads_off_cpu
+from workstation.hardware import ConfigError, HardwareConfig, load_hardware_config
+from workstation.headless import SEED_SCENARIO, load_scenario
+from workstation.recording import RecordingManager, default_recordings_dir
+from workstation.scene import SCENE_HZ
+from workstation.service import ControlProcess, ServiceError
 
 
 @dataclass
@@ -106,7 +105,7 @@ def start_workstation(
     ``Workstation.server_scheduling`` says what the OS allowed."""
     import viser
 
-    from workstation.scene.viewer import SceneViewer
+    from workstation.scene import SceneViewer
 
     service = ControlProcess(
         rate_hz=rate_hz, fifo_priority=fifo_priority, hardware=hardware, loop_cpu=loop_cpu, idle_poll=idle_poll
@@ -131,7 +130,7 @@ def start_workstation(
         gc.collect()
         gc.freeze()  # the start-up heap out of later full collections (~20 ms stalls of the scene and API)
         if api_port is not None:
-            from workstation.api.app import create_app
+            from workstation.api import create_app
 
             assert token is not None
             app = create_app(service, token, lease_timeout_s=lease_timeout_s, scene_port=ws.port, recordings=recordings)
@@ -165,8 +164,8 @@ def main_serve(
     idle_poll: str = "auto",
 ) -> int:
     """CLI entry: run until SIGINT/SIGTERM; exit 0 after a clean shutdown (``api_port`` None: no API)."""
-    from workstation.api.auth import TokenError, load_or_create_token
-    from workstation.core.realtime import check_cpu, resolve_idle_poll
+    from workstation.api import TokenError, load_or_create_token
+    from workstation.core import check_cpu, resolve_idle_poll
 
     t0 = time.perf_counter()
     try:

@@ -39,9 +39,8 @@ from workstation.control.entry import checked_entry
 from workstation.control.qp import PiqpSolver, QpProblem, QpStatus
 from workstation.control.tasks import Posture, RcmCentering, Regularization, TipTracking
 from workstation.control.tasks.base import DiagonalTask, RowTask
-from workstation.core.types import FloatArray
-from workstation.kinematics import ur5
-from workstation.kinematics.coupled import RobotModel
+from workstation.core import FloatArray
+from workstation.kinematics import RobotModel, ur5
 
 #: Plain words for the box constraints that usually explain why the tip cannot follow.
 _MEANING = {

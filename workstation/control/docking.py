@@ -23,9 +23,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from workstation.control.entry import checked_entry
-from workstation.core.types import FloatArray
-from workstation.kinematics import ur5
-from workstation.kinematics.coupled import RobotModel
+from workstation.core import FloatArray
+from workstation.kinematics import RobotModel, ur5
 
 
 class DockingError(ValueError):

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 
 def checked_entry(

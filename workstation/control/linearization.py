@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from workstation.core.types import FloatArray
-from workstation.kinematics.coupled import ClosestPoint, CoupledState
+from workstation.core import FloatArray
+from workstation.kinematics import ClosestPoint, CoupledState
 
 
 class StepContext(NamedTuple):

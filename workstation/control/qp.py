@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 import piqp
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 #: Scale from SI (m, rad) to the solver's units (mm, mrad).
 SCALE = 1000.0

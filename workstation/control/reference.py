@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from workstation.control.trajectory import Polyline
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 
 def toward(p: FloatArray, goal: FloatArray, max_step_m: float) -> FloatArray:

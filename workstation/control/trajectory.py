@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 
 @dataclass(frozen=True)

@@ -19,9 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workstation.core.types import FloatArray
-from workstation.kinematics.coupled import ToolGeometry
-from workstation.kinematics.snake import SnakeModel
+from workstation.core import FloatArray
+from workstation.kinematics import SnakeModel, ToolGeometry
 
 
 @dataclass(frozen=True, slots=True)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Protocol
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 
 class LinkState(StrEnum):

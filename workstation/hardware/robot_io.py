@@ -17,10 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 from workstation.hardware.base import ArmDriver, ArmState, CableDriver, CableState, LinkState
-from workstation.kinematics.coupled import RobotModel
-from workstation.kinematics.snake_physics import SnakePlant
+from workstation.kinematics import RobotModel, SnakePlant
 
 _USABLE = (LinkState.READY, LinkState.MOVING)
 

@@ -15,7 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 from workstation.hardware.base import ArmState, CableState, LinkState
 
 

@@ -23,8 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from workstation.core.realtime import scheduled
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray, scheduled
 from workstation.hardware.base import ArmState, LinkState
 from workstation.hardware.ur_arm_config import UrArmConfig
 from workstation.hardware.ur_link import HangupWatch, probe, set_tcp_nodelay

@@ -1,1 +1,28 @@
-"""Headless simulation: scenario files and the closed-loop run against the plant snake."""
+"""Headless runs: scenario files, ``simulate`` (dock, approach and track against the physical
+snake, ``frames.csv``), ``simulate --record`` and random scenarios for the benchmarks.
+"""
+
+from typing import TYPE_CHECKING
+
+from workstation.core.exports import lazy_exports
+
+_EXPORTS = {
+    "SEED_SCENARIO": "scenario",
+    "Scenario": "scenario",
+    "ScenarioError": "scenario",
+    "SimulationError": "simulate",
+    "load_scenario": "scenario",
+    "main_simulate": "simulate",
+    "parse_scenario": "scenario",
+    "random_scenario": "random_scenarios",
+    "record_simulation": "record",
+    "run": "simulate",
+}
+__all__ = sorted(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
+
+if TYPE_CHECKING:
+    from workstation.headless.random_scenarios import random_scenario
+    from workstation.headless.record import record_simulation
+    from workstation.headless.scenario import SEED_SCENARIO, Scenario, ScenarioError, load_scenario, parse_scenario
+    from workstation.headless.simulate import SimulationError, main_simulate, run

@@ -24,13 +24,10 @@ from typing import Any, cast
 
 import numpy as np
 
-from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy
-from workstation.core.state import Snapshot
+from workstation.core import DEFAULT_ANATOMY, Anatomy, Snapshot
 from workstation.headless.scenario import Scenario
-from workstation.kinematics.coupled import RobotModel
-from workstation.kinematics.snake import load_default
-from workstation.recording.files import MCAP_NAME, VISER_NAME
-from workstation.recording.telemetry import TelemetryWriter
+from workstation.kinematics import RobotModel, load_default
+from workstation.recording import MCAP_NAME, VISER_NAME, TelemetryWriter
 
 #: Holder recorded in the simulated snapshots.
 SIM_HOLDER = "simulate"
@@ -145,7 +142,7 @@ class _ReplaySource:
     """What ``SceneViewer`` reads from a service, for snapshots that are replayed, not computed."""
 
     def __init__(self, first: Snapshot, anatomy: Anatomy) -> None:
-        from workstation.control.controller import ControllerSettings
+        from workstation.control import ControllerSettings
 
         self.anatomy = anatomy
         self.holes = anatomy.holes()
@@ -172,8 +169,8 @@ def record_scene(
     ``.viser`` file; returns its size [bytes]."""
     import viser
 
-    from workstation.scene.viewer import SceneViewer
-    from workstation.service.control_service import ControlService
+    from workstation.scene import SceneViewer
+    from workstation.service import ControlService
 
     server = viser.ViserServer(host="127.0.0.1", port=0, label="SDM replay", verbose=False)
     try:

@@ -23,8 +23,8 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from workstation.control.controller import ControllerError, ControllerSettings
-from workstation.core.anatomy import LesionPath
+from workstation.control import ControllerError, ControllerSettings
+from workstation.core import LesionPath
 
 #: The shipped lesion scenario (the 2014 report's experiment on the default anatomy).
 SEED_SCENARIO = Path(__file__).resolve().parents[2] / "assets" / "scenarios" / "seed_lesion.json"

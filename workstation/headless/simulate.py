@@ -25,18 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from workstation.control.controller import Controller, ControllerSettings
-from workstation.control.docking import dock
-from workstation.control.reference import PathReference
-from workstation.control.trajectory import Polyline
-from workstation.control.workspace import ToolWorkspace
-from workstation.core.state import FRAME_COLUMNS
-from workstation.core.types import FloatArray
+from workstation.control import Controller, ControllerSettings, PathReference, Polyline, ToolWorkspace, dock
+from workstation.core import FRAME_COLUMNS, FloatArray
 from workstation.headless.scenario import Scenario, ScenarioError
-from workstation.kinematics.coupled import RobotModel
-from workstation.kinematics.snake import SnakeModel, load_default
-from workstation.kinematics.snake_physics import SnakePlant
-from workstation.recording.summary import Summary, SummaryError, summarize
+from workstation.kinematics import RobotModel, SnakeModel, SnakePlant, load_default
+from workstation.recording import Summary, SummaryError, summarize
 
 
 class SimulationError(RuntimeError):
@@ -198,7 +191,7 @@ def main_simulate(scenario_path: str, out: str | None, allow_lag: bool = False, 
     ``telemetry.mcap`` and ``scene.viser`` into ``out`` (``workstation.recording.headless``)."""
     import sys
 
-    from workstation.control.docking import DockingError
+    from workstation.control import DockingError
     from workstation.headless.scenario import load_scenario
 
     try:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 from workstation.kinematics.snake import Q_SDM_MAX_M, SNAKE_LENGTH_M, SnakeModel
 
 REQUIRED_COLUMNS = ("q_sdm_m", "tip_x_m", "tip_y_m", "tip_z_m")

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 from workstation.kinematics import ur5
 from workstation.kinematics.snake import SnakeModel
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 #: Cable range [m] (report eq. 9).
 Q_SDM_MAX_M = 0.009

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 #: Accepted excursion outside ``[0, q_max]`` [m] (round-off from callers); clamped.
 Q_TOLERANCE_M = 1e-9

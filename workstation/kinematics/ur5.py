@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 #: UR5 DH parameters (UR's published values; report table 1 rounds them).
 D_M = (0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823)

@@ -23,7 +23,7 @@ import numpy as np
 import yourdfpy
 from numpy.typing import ArrayLike
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 from workstation.kinematics.ur5 import JOINT_NAMES
 
 #: Distribution (PyPI name) that ships the URDF and its meshes.

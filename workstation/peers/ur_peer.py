@@ -27,7 +27,7 @@ import threading
 import time
 from typing import Any
 
-from workstation.core.realtime import try_fifo
+from workstation.core import try_fifo
 from workstation.hardware.ur_protocol import (
     DASHBOARD_PORT,
     RTDE_CONTROL_PACKAGE_PAUSE,
@@ -311,7 +311,7 @@ def main(argv: list[str]) -> int:
     )
     poller = None
     if args.cpu is not None or args.idle_poll:
-        from workstation.core.realtime import IdlePoller, available_cpus, pin_to_cpu
+        from workstation.core import IdlePoller, available_cpus, pin_to_cpu
 
         cpu = available_cpus()[0] if args.cpu is None else args.cpu
         try:

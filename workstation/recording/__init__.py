@@ -1,13 +1,49 @@
-"""Recordings: telemetry (MCAP), scene recordings (``.viser``), exports and report figures.
-
-- ``channels``: the MCAP topics and their JSON schemas (Foxglove's well-known shapes);
-- ``events``: events (enable, e-stop, faults, mode changes, ...) derived from snapshot changes;
-- ``telemetry``: ``TelemetryWriter`` (encodes and writes) and ``TelemetryRecorder`` (its own thread,
-  polling a snapshot source's ``snapshots_since``);
-- ``reader``: reads a recording back (also a truncated one);
-- ``export``: ``frames.csv`` columns from an MCAP; a self-contained replay HTML from a ``.viser``;
-- ``scene``: the scene recording through viser's serializer;
-- ``manager``: recording sessions (telemetry + scene) for the GUI and the API;
-- ``headless``: ``simulate --record``;
-- ``report``: figures and the one-page summary.
+"""Recordings: MCAP telemetry of every period, the 3D scene (``.viser``), the sessions the GUI
+and API start, reading back, CSV/HTML export, run summaries and the report's figures.
 """
+
+from typing import TYPE_CHECKING
+
+from workstation.core.exports import lazy_exports
+
+_EXPORTS = {
+    "FRAMES_NAME": "files",
+    "ID_PATTERN": "manager",
+    "INFO_NAME": "files",
+    "MCAP_NAME": "files",
+    "REPLAY_NAME": "files",
+    "Recording": "reader",
+    "RecordingBusyError": "manager",
+    "RecordingError": "reader",
+    "RecordingInfo": "manager",
+    "RecordingManager": "manager",
+    "ReportError": "report",
+    "Summary": "summary",
+    "SummaryError": "summary",
+    "TelemetryRecorder": "telemetry",
+    "TelemetryWriter": "telemetry",
+    "VISER_NAME": "files",
+    "default_recordings_dir": "manager",
+    "export_csv": "export",
+    "export_html": "export",
+    "read_recording": "reader",
+    "summarize": "summary",
+    "write_report": "report",
+}
+__all__ = sorted(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
+
+if TYPE_CHECKING:
+    from workstation.recording.export import export_csv, export_html
+    from workstation.recording.files import FRAMES_NAME, INFO_NAME, MCAP_NAME, REPLAY_NAME, VISER_NAME
+    from workstation.recording.manager import (
+        ID_PATTERN,
+        RecordingBusyError,
+        RecordingInfo,
+        RecordingManager,
+        default_recordings_dir,
+    )
+    from workstation.recording.reader import Recording, RecordingError, read_recording
+    from workstation.recording.report import ReportError, write_report
+    from workstation.recording.summary import Summary, SummaryError, summarize
+    from workstation.recording.telemetry import TelemetryRecorder, TelemetryWriter

@@ -15,8 +15,8 @@ import json
 import math
 from typing import Any
 
-from workstation.core.state_schema import StateOut
-from workstation.kinematics.ur5 import JOINT_NAMES as UR5_JOINT_NAMES
+from workstation.core import StateOut
+from workstation.kinematics import JOINT_NAMES as UR5_JOINT_NAMES
 
 #: MCAP profile string of these files (empty = no ROS profile) and our metadata record's name.
 PROFILE = ""

@@ -21,9 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from workstation.core.state import FRAME_COLUMNS
-from workstation.kinematics.coupled import RobotModel
-from workstation.kinematics.snake import load_default
+from workstation.core import FRAME_COLUMNS
+from workstation.kinematics import RobotModel, load_default
 from workstation.recording.reader import Recording, read_recording
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
-from workstation.core.state import Snapshot
+from workstation.core import Snapshot
 from workstation.recording import channels as ch
 
 _ARRAY_FIELDS = ("q", "tip_m", "model_tip_m", "target_m", "reference_m", "rcm_m", "entry_axis")

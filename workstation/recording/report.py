@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from workstation.core.state import FRAME_COLUMNS
+from workstation.core import FRAME_COLUMNS
 from workstation.recording.files import MCAP_NAME
 from workstation.recording.summary import Summary, SummaryError, summarize
 

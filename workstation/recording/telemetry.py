@@ -26,10 +26,8 @@ from typing import IO, Any, Protocol
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from workstation.core.state_schema import state_dict
-from workstation.kinematics import ur5
-from workstation.kinematics.coupled import ToolGeometry
-from workstation.kinematics.snake import SnakeModel, load_default
+from workstation.core import state_dict
+from workstation.kinematics import SnakeModel, ToolGeometry, load_default, ur5
 from workstation.recording import channels as ch
 from workstation.recording.events import Event, derive_events
 

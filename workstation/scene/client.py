@@ -6,8 +6,7 @@ from collections.abc import Callable
 
 import viser
 
-from workstation.service.errors import ServiceError
-from workstation.service.port import ControlPort
+from workstation.service import ControlPort, ServiceError
 
 
 def client_name(client_id: int) -> str:

@@ -23,14 +23,11 @@ import viser
 import viser.transforms as vtf
 from viser.extras import ViserUrdf
 
-from workstation.core.anatomy import LesionPath
-from workstation.core.state import Snapshot
-from workstation.core.types import FloatArray
-from workstation.kinematics import urdf_model
-from workstation.kinematics.snake_physics import SnakePlant
+from workstation.core import FloatArray, LesionPath, Snapshot
+from workstation.kinematics import SnakePlant, urdf_model
 from workstation.scene import meshes
 from workstation.scene.urdf_pose import UrdfPoser, wxyz_from_matrix
-from workstation.service.port import ControlPort
+from workstation.service import ControlPort
 
 #: The snake tube is re-meshed when the cable moved more than this [m] (1 µm: invisible below).
 SNAKE_REMESH_M = 1e-6

@@ -10,8 +10,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
-from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy
-from workstation.core.types import FloatArray
+from workstation.core import DEFAULT_ANATOMY, Anatomy, FloatArray
 
 #: Tube cross-section vertices of the snake mesh.
 TUBE_SIDES = 12

@@ -15,12 +15,10 @@ import numpy as np
 import viser
 import viser.uplot
 
+from workstation.core import FloatArray, LesionPath, Snapshot
 from workstation.core import anatomy as anat
-from workstation.core.anatomy import LesionPath
-from workstation.core.state import Snapshot
-from workstation.core.types import FloatArray
 from workstation.scene.client import client_name, holder_or_tell, post
-from workstation.service.port import ControlPort
+from workstation.service import ControlPort
 
 
 def _hole_name(anatomy: anat.Anatomy, point_m: tuple[float, float, float]) -> str:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 
 def wxyz_from_matrix(R: FloatArray) -> FloatArray:

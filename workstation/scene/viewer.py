@@ -17,14 +17,12 @@ from typing import Any
 import numpy as np
 import viser
 
+from workstation.core import FloatArray, LesionPath, Snapshot
 from workstation.core import anatomy as anat
-from workstation.core.anatomy import LesionPath
-from workstation.core.state import Snapshot
-from workstation.core.types import FloatArray
 from workstation.scene.client import client_name, holder_or_tell, post
 from workstation.scene.graph import SceneGraph
 from workstation.scene.panel import ClientPanel
-from workstation.service.port import ControlPort
+from workstation.service import ControlPort
 
 #: The scene thread does not move the gizmo this long after a client's gizmo event [s].
 GIZMO_QUIET_S = 0.5

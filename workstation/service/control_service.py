@@ -22,17 +22,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from workstation.control.controller import Controller, ControllerSettings
-from workstation.control.reference import PathReference, toward
-from workstation.control.trajectory import Polyline
-from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy
-from workstation.core.realtime import try_fifo
-from workstation.core.state import Mode, Snapshot, read_only
-from workstation.core.types import FloatArray
-from workstation.hardware.robot_io import RobotIO
-from workstation.hardware.sim import SimArm, SimCable
-from workstation.kinematics.coupled import RobotModel
-from workstation.kinematics.snake import load_default
+from workstation.control import Controller, ControllerSettings, PathReference, Polyline, toward
+from workstation.core import DEFAULT_ANATOMY, Anatomy, FloatArray, Mode, Snapshot, read_only, try_fifo
+from workstation.hardware import RobotIO, SimArm, SimCable
+from workstation.kinematics import RobotModel, load_default
 from workstation.service.docking import DEFAULT_INSERTION_M, docked_q
 from workstation.service.errors import ServiceError, checked_rate
 from workstation.service.lease import ControlLease

@@ -6,11 +6,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from workstation.control.docking import dock
-from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy
-from workstation.core.types import FloatArray
-from workstation.kinematics.coupled import RobotModel
-from workstation.kinematics.snake import load_default
+from workstation.control import dock
+from workstation.core import DEFAULT_ANATOMY, Anatomy, FloatArray
+from workstation.kinematics import RobotModel, load_default
 
 #: Default straight shaft beyond the screw hole at docking [m] (the seed scenario's 4 cm).
 DEFAULT_INSERTION_M = 0.04

@@ -26,15 +26,21 @@ from typing import Any
 
 import numpy as np
 
-from workstation.control.controller import ControllerSettings
-from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy
-from workstation.core.realtime import IdlePoller, check_cpu, default_loop_cpu, pin_to_cpu, set_normal, try_fifo
-from workstation.core.state import Snapshot
-from workstation.core.types import FloatArray
-from workstation.hardware.config import HardwareConfig
-from workstation.hardware.robot_io import RobotIO
-from workstation.kinematics.coupled import RobotModel
-from workstation.kinematics.snake import load_default
+from workstation.control import ControllerSettings
+from workstation.core import (
+    DEFAULT_ANATOMY,
+    Anatomy,
+    FloatArray,
+    IdlePoller,
+    Snapshot,
+    check_cpu,
+    default_loop_cpu,
+    pin_to_cpu,
+    set_normal,
+    try_fifo,
+)
+from workstation.hardware import HardwareConfig, RobotIO
+from workstation.kinematics import RobotModel, load_default
 from workstation.service.control_service import ControlService
 from workstation.service.docking import DEFAULT_INSERTION_M
 from workstation.service.errors import NotHolderError, ServiceError, checked_rate
@@ -406,8 +412,7 @@ def _child_main(
 
 def _hardware_robot(cfg: HardwareConfig) -> RobotIO:
     """The UR5 over ur_rtde and the cable over CANopen, connected (a failed link shows as FAULT)."""
-    from workstation.hardware.cable_canopen import CanopenCable
-    from workstation.hardware.ur_arm import UrRtdeArm
+    from workstation.hardware import CanopenCable, UrRtdeArm
 
     robot = RobotIO(
         UrRtdeArm(cfg.arm),

@@ -12,11 +12,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
-from workstation.control.controller import ControllerSettings
-from workstation.core.anatomy import Anatomy, ScrewHole
-from workstation.core.state import Snapshot
-from workstation.core.types import FloatArray
-from workstation.kinematics.coupled import RobotModel
+from workstation.control import ControllerSettings
+from workstation.core import Anatomy, FloatArray, ScrewHole, Snapshot
+from workstation.kinematics import RobotModel
 
 
 class ControlRequests(Protocol):

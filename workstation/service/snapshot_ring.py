@@ -25,7 +25,7 @@ from typing import Any, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
 
-from workstation.core.state import Snapshot
+from workstation.core import Snapshot
 
 #: Records kept (8 s at 500 Hz): a reader may fall this far behind before it loses records.
 RING_LEN = 4096

@@ -10,7 +10,7 @@ from workstation.api.context import ApiContext
 from workstation.api.deps import Client, api_router
 from workstation.api.errors import ApiError, error_responses
 from workstation.api.schemas import ConfigOut, ConfigPatch
-from workstation.service.errors import NotHolderError, ServiceError
+from workstation.service import NotHolderError, ServiceError
 
 
 def router(ctx: ApiContext) -> APIRouter:

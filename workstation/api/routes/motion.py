@@ -16,7 +16,7 @@ from workstation.api.context import ApiContext
 from workstation.api.deps import Client, api_router
 from workstation.api.errors import ApiError, error_responses
 from workstation.api.schemas import PathIn, PathStatus, TargetIn, TargetOut
-from workstation.control.trajectory import Polyline
+from workstation.control import Polyline
 
 #: Unreachable points listed in one 422 message.
 UNREACHABLE_LISTED = 5

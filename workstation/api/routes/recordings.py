@@ -16,9 +16,8 @@ from workstation.api.context import ApiContext
 from workstation.api.deps import API_PREFIX, Client, RecId, api_router, bearer
 from workstation.api.errors import ApiError, error_responses
 from workstation.api.schemas import RecordingOut
+from workstation.recording import RecordingBusyError, RecordingError, RecordingInfo
 from workstation.recording import manager as rec_files
-from workstation.recording.manager import RecordingBusyError, RecordingInfo
-from workstation.recording.reader import RecordingError
 
 _MEDIA = {
     rec_files.MCAP: "application/octet-stream",

@@ -15,7 +15,7 @@ from workstation.api.context import ApiContext
 from workstation.api.deps import API_PREFIX, client_id
 from workstation.api.errors import error_responses
 from workstation.api.schemas import HealthOut, StateOut
-from workstation.core.state_schema import state_out
+from workstation.core import state_out
 
 #: WebSocket stream rate: default and largest [Hz].
 STREAM_HZ_DEFAULT = 50.0

@@ -18,7 +18,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from workstation.control.linearization import StepContext
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 
 class Rows(NamedTuple):

@@ -17,7 +17,7 @@ from __future__ import annotations
 from typing import NamedTuple, Protocol
 
 from workstation.control.linearization import StepContext
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 
 class TaskRows(NamedTuple):

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from workstation.control.linearization import StepContext
-from workstation.core.types import FloatArray
+from workstation.core import FloatArray
 
 
 class Regularization:
