@@ -170,12 +170,12 @@ def record_scene(
     import viser
 
     from workstation.scene import SceneViewer
-    from workstation.service import ControlService
+    from workstation.service import ControlPort
 
     server = viser.ViserServer(host="127.0.0.1", port=0, label="SDM replay", verbose=False)
     try:
         src = _ReplaySource(snaps[0], DEFAULT_ANATOMY)
-        viewer = SceneViewer(server, cast(ControlService, src), lesion_path=scenario.lesion_path())
+        viewer = SceneViewer(server, cast(ControlPort, src), lesion_path=scenario.lesion_path())
         ser = server.get_scene_serializer()
         frame_s = 1.0 / scene_hz
         t_next = snaps[0].t_s
