@@ -83,9 +83,20 @@ def main() -> None:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
         assert proc.stdout is not None
         proc.stdout.readline()  # "cable peer ready ..."
-    # Tolerant link timeouts: this measures command(), not how busy the machine is.
-    cfg = CableConfig(interface=args.interface, channel=channel, port=port, node_id=1, max_speed_m_s=0.02)
-    drv = CanopenCable(dataclasses.replace(cfg, status_timeout_s=2.0, heartbeat_timeout_s=3.0))
+    # The peer's scaling (required keys); the most tolerant link timeouts allowed: this measures
+    # command(), not how busy the machine is.
+    cfg = CableConfig(
+        interface=args.interface,
+        channel=channel,
+        port=port,
+        node_id=1,
+        max_speed_m_s=0.02,
+        encoder_counts_per_rev=512,
+        quadrature=4,
+        gear_ratio=24.0,
+        lead_m_per_rev=0.001,
+    )
+    drv = CanopenCable(dataclasses.replace(cfg, status_timeout_s=1.0, heartbeat_timeout_s=1.0))
     try:
         drv.connect()
         st = drv.state()

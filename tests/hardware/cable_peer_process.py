@@ -18,6 +18,14 @@ from workstation.hardware.cable_config import CableConfig
 ROOT = Path(__file__).resolve().parents[2]
 _n = itertools.count(1)
 
+#: The scaling a cable config must state (no defaults): the lab's EPOS2 motor with a 1 mm lead.
+SCALING: dict[str, object] = {
+    "encoder_counts_per_rev": 512,
+    "quadrature": 4,
+    "gear_ratio": 24.0,
+    "lead_m_per_rev": 0.001,
+}
+
 
 class PeerProcess:
     """``python -m workstation peers cable`` on its own multicast group and port."""
@@ -43,6 +51,7 @@ class PeerProcess:
 
     def config(self, **kw: object) -> CableConfig:
         settings: dict[str, object] = {"interface": "udp_multicast", "channel": self.group, "port": self.port}
+        settings.update(SCALING)
         settings.update(node_id=7, max_speed_m_s=0.02, connect_timeout_s=3.0)
         settings.update(status_timeout_s=0.5, heartbeat_timeout_s=1.0)  # busy shared machines
         settings.update(kw)

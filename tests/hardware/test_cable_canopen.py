@@ -11,6 +11,7 @@ from typing import TypeVar
 
 import pytest
 
+from tests.hardware.cable_peer_process import SCALING
 from tests.support.wait import wait_until
 from workstation.hardware.base import LinkState
 from workstation.hardware.cable_canopen import CanopenCable
@@ -57,7 +58,7 @@ def make_driver(channel: str) -> Iterator[Callable[..., CanopenCable]]:
     drivers: list[CanopenCable] = []
 
     def make(**kw: object) -> CanopenCable:
-        settings: dict[str, object] = {"interface": "virtual", "channel": channel, "node_id": 5}
+        settings: dict[str, object] = {"interface": "virtual", "channel": channel, "node_id": 5, **SCALING}
         settings["max_speed_m_s"] = SPEED_M_S
         settings["connect_timeout_s"] = 1.0
         # Generous link timeouts: these tests run on busy shared machines (detection tests set their own).

@@ -89,6 +89,10 @@ def arms() -> Any:
         ("connect_timeout_s", math.inf),
         ("q_tolerance_rad", -0.1),
         ("q_tolerance_rad", math.nan),
+        ("q_tolerance_rad", 0.06),  # above the physical bound: the first-target guard would be off
+        ("stale_periods", 251),  # 0.502 s at 500 Hz: the stale check would be off
+        ("watchdog_min_hz", 1.0),  # 1 s without input before the robot stops
+        ("connect_timeout_s", 120.0),
     ],
 )
 def test_config_rejects_bad_values_naming_the_field(field: str, value: Any) -> None:

@@ -7,14 +7,17 @@ output revolution, so
     target_counts = offset_counts + round(q_m × counts_per_m),   q_m ∈ [0, max_position_m]
 
 with ``offset_counts`` the drive position that means "straight snake" (the zero, see
-docs/cable-drive.md).
+docs/cable-drive.md). The four factors scale every limit the driver and the drive enforce, so
+they have no defaults; every limit and timeout has a physical upper bound (``LIMITS``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
+
+from workstation.kinematics import Q_SDM_MAX_M
 
 INTERFACES = ("socketcan", "pcan", "socketcand", "udp_multicast", "virtual")
 ZERO_METHODS = ("current", "homing")
@@ -23,25 +26,41 @@ POSITION_MODES = ("auto", "csp", "pp")
 VELOCITY_UNITS = ("counts_per_s", "rpm")
 _INT32_MAX = 2**31 - 1
 
+LIMITS: dict[str, tuple[float, str]] = {
+    "max_position_m": (Q_SDM_MAX_M, "the snake's cable range"),
+    "max_speed_m_s": (0.05, "the controller's largest cable speed limit"),
+    "max_accel_m_s2": (1.0, "0.05 m/s reached within 50 ms"),
+    "status_timeout_s": (1.0, "a lost link must show within a second"),
+    "heartbeat_timeout_s": (1.0, "a lost link must show within a second"),
+    "connect_timeout_s": (60.0, "a bring-up that blocks longer is a hang"),
+    "sdo_timeout_s": (5.0, "a drive that answers later is gone"),
+    "homing_timeout_s": (300.0, "homing over the whole screw at a slow speed"),
+}
+"""Upper bounds of the limits and timeouts (value, why): a larger value switches a check off."""
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class CableConfig:
     """Settings of the CANopen cable drive. Checked on construction (ValueError naming the field).
 
+    The four scaling factors (``encoder_counts_per_rev``, ``quadrature``, ``gear_ratio``,
+    ``lead_m_per_rev``) are required: they scale the clamp, the drive's software limits and its
+    profile, and a wrong default would be a wrong limit. Limits and timeouts are bounded by ``LIMITS``.
+
     Attributes:
+        encoder_counts_per_rev: encoder lines per motor revolution (512 on the lab's EPOS2 motors).
+        quadrature: edges counted per line (4 for a quadrature count; 1 if the encoder gives counts).
+        gear_ratio: motor revolutions per gearbox output revolution (24 on the lab's EPOS2 motors).
+        lead_m_per_rev: cable travel per gearbox output revolution [m]: the screw lead, or π × the
+            diameter of the capstan/pulley; measure it.
         interface: python-can interface: "socketcan", "pcan", "socketcand", "udp_multicast", "virtual".
         channel: interface channel ("can0", "PCAN_USBBUS1", a multicast group, a virtual bus name).
         bitrate: CAN bitrate [bit/s] (passed to interfaces that set it, e.g. pcan; socketcan's is set by ``ip link``).
         host: socketcand server host (required for "socketcand").
         port: socketcand TCP port (required for "socketcand") or the udp_multicast UDP port (optional).
         node_id: CANopen node id of the drive, 1..127.
-        encoder_counts_per_rev: encoder lines per motor revolution (512 on the lab's EPOS2 motors).
-        quadrature: edges counted per line (4).
-        gear_ratio: motor revolutions per gearbox output revolution (24).
-        lead_m_per_rev: cable travel per gearbox output revolution [m]. The default 0.001 (1 mm, a
-            fine lead screw) is a placeholder: set it to the real screw lead, or π × diameter of
-            the capstan/pulley, before driving the real snake.
-        max_position_m: cable range upper bound [m] (range is 0..max; 0 = straight snake).
+        max_position_m: cable range upper bound [m] (range is 0..max; 0 = straight snake), at most
+            the snake's range (``Q_SDM_MAX_M``).
         max_speed_m_s: drive profile velocity / max profile velocity [m/s].
         max_accel_m_s2: drive profile acceleration and deceleration [m/s²].
         position_mode: "auto" (CSP if the drive offers it, else PP), "csp" or "pp".
@@ -66,16 +85,18 @@ class CableConfig:
             "rpm" (motor rpm, as an EPOS2 uses); accelerations follow (per s).
     """
 
+    encoder_counts_per_rev: int = field(metadata={"help": "encoder lines per motor revolution"})
+    quadrature: int = field(metadata={"help": "edges counted per encoder line (4 for a quadrature count)"})
+    gear_ratio: float = field(metadata={"help": "motor revolutions per gearbox output revolution"})
+    lead_m_per_rev: float = field(
+        metadata={"help": "cable travel per gearbox output revolution [m]: the screw lead, or π × pulley diameter"}
+    )
     interface: str = "socketcan"
     channel: str = "can0"
     bitrate: int = 1_000_000
     host: str | None = None
     port: int | None = None
     node_id: int = 1
-    encoder_counts_per_rev: int = 512
-    quadrature: int = 4
-    gear_ratio: float = 24.0
-    lead_m_per_rev: float = 0.001
     max_position_m: float = 0.009
     max_speed_m_s: float = 0.005
     max_accel_m_s2: float = 0.05
@@ -93,13 +114,13 @@ class CableConfig:
     velocity_unit: str = "counts_per_s"
 
     def __post_init__(self) -> None:
-        def bad(field: str, why: str) -> ValueError:
-            return ValueError(f"CableConfig.{field} {why}, got {getattr(self, field)!r}")
+        def bad(name: str, why: str) -> ValueError:
+            return ValueError(f"CableConfig.{name} {why}, got {getattr(self, name)!r}")
 
-        def positive(field: str) -> None:
-            v = getattr(self, field)
+        def positive(name: str) -> None:
+            v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
-                raise bad(field, "must be a finite number > 0")
+                raise bad(name, "must be a finite number > 0")
 
         if self.interface not in INTERFACES:
             raise bad("interface", f"must be one of {', '.join(INTERFACES)}")
@@ -114,22 +135,15 @@ class CableConfig:
             raise bad("port", "must be in 1..65535 or None")
         if not (isinstance(self.node_id, int) and 1 <= self.node_id <= 127):
             raise bad("node_id", "must be an integer in 1..127")
-        for field in ("bitrate", "encoder_counts_per_rev", "quadrature"):
-            v = getattr(self, field)
+        for name in ("bitrate", "encoder_counts_per_rev", "quadrature"):
+            v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                raise bad(field, "must be an integer > 0")
-        for field in (
-            "gear_ratio",
-            "lead_m_per_rev",
-            "max_position_m",
-            "max_speed_m_s",
-            "max_accel_m_s2",
-            "homing_timeout_s",
-            "status_timeout_s",
-            "connect_timeout_s",
-            "sdo_timeout_s",
-        ):
-            positive(field)
+                raise bad(name, "must be an integer > 0")
+        for name in ("gear_ratio", "lead_m_per_rev", *LIMITS):
+            positive(name)
+        for name, (upper, why) in LIMITS.items():
+            if getattr(self, name) > upper:
+                raise bad(name, f"must be ≤ {upper:g} ({why})")
         if self.position_mode not in POSITION_MODES:
             raise bad("position_mode", f"must be one of {', '.join(POSITION_MODES)}")
         if self.status_trigger not in STATUS_TRIGGERS:

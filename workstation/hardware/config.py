@@ -12,12 +12,13 @@ Two tables, one per device; every key is a field of the driver's own config data
     interface = "socketcan"
     channel = "can0"
     node_id = 1
-    encoder_counts_per_rev = 512
+    encoder_counts_per_rev = 512   # these four scale every cable limit: required
+    quadrature = 4
     gear_ratio = 24
-    lead_m_per_rev = 0.001
+    lead_m_per_rev = 0.0005        # measured: cable travel per gearbox output revolution [m]
 
 The arm's servo period is the control loop's (``serve --rate``), so ``[arm]`` has no ``rate_hz``.
-Errors name the file, the table and the key, with "did you mean" for misspellings.
+Errors are one line naming the file, the table and the key, with "did you mean" for misspellings.
 """
 
 from __future__ import annotations
@@ -56,6 +57,13 @@ def _build(cls: type, table: str, values: Any, where: str, fixed: dict[str, Any]
             close = difflib.get_close_matches(key, names, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else f"; known keys: {', '.join(names)}"
             raise ConfigError(f"{where}: [{table}] unknown key {key!r}{hint}")
+    for f in dataclasses.fields(cls):
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        if required and f.name not in values and f.name not in fixed:
+            what = f.metadata.get("help", "")
+            raise ConfigError(
+                f"{where}: [{table}] missing key {f.name!r}" + (f" ({what}; required, no default)" if what else "")
+            )
     try:
         return cls(**values, **fixed)
     except (TypeError, ValueError) as exc:

@@ -13,6 +13,7 @@ _EXPORTS = {
     "JOINT_NAMES": "ur5",
     "KinematicsError": "coupled",
     "PlantParams": "snake_physics",
+    "Q_SDM_MAX_M": "snake",
     "RobotModel": "coupled",
     "SnakeModel": "snake",
     "SnakeModelError": "snake",
@@ -29,6 +30,6 @@ __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
 if TYPE_CHECKING:
     from workstation.kinematics.calibration import CharacterizationData, calibrate_main, fit_data, load_characterization
     from workstation.kinematics.coupled import ClosestPoint, CoupledState, KinematicsError, RobotModel, ToolGeometry
-    from workstation.kinematics.snake import SnakeModel, SnakeModelError, load_default
+    from workstation.kinematics.snake import Q_SDM_MAX_M, SnakeModel, SnakeModelError, load_default
     from workstation.kinematics.snake_physics import PlantParams, SnakePlant
     from workstation.kinematics.ur5 import JOINT_NAMES
