@@ -12,7 +12,7 @@ from typing import TypeVar
 import pytest
 
 from tests.hardware.cable_peer_process import SCALING
-from tests.support.wait import wait_until
+from tests.support.wait import stays_false, wait_until
 from workstation.hardware.base import LinkState
 from workstation.hardware.cable_canopen import CanopenCable
 from workstation.hardware.cable_config import CableConfig
@@ -306,3 +306,80 @@ def test_restarted_drive_loses_the_current_zero_until_connect(make_peer, make_dr
     drv.connect()  # the operator straightened the snake: zero again
     assert drv.state().link is LinkState.READY, drv.state().fault
     assert drv.offset_counts == 999
+
+
+# ------------------------------------------------------- e-stop and the workstation's heartbeat
+def test_connect_makes_the_drive_watch_the_workstation_heartbeat(make_peer, make_driver) -> None:
+    peer = make_peer()
+    drv = make_driver(master_node_id=100, master_heartbeat_ms=50, drive_heartbeat_timeout_ms=120)
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    assert peer.node is not None
+    assert peer.node.sdo[0x1016][1].raw == (100 << 16) | 120  # consumer heartbeat: node 100, 120 ms
+    assert peer.node.sdo[0x6007].raw == 3  # abort connection option: quick stop
+    sent = drv.heartbeats_sent
+    time.sleep(0.5)
+    assert 0.5 / 0.05 - 4 <= drv.heartbeats_sent - sent <= 0.5 / 0.05 + 1  # every 50 ms
+    assert stays_false(lambda: peer.heartbeat_events, 0.3)  # a living workstation is never missed
+
+
+def test_a_missed_heartbeat_quick_stops_the_drive_and_the_driver_says_why(make_peer, make_driver) -> None:
+    peer = make_peer()
+    drv = make_driver(max_speed_m_s=0.005, master_heartbeat_ms=50, drive_heartbeat_timeout_ms=150)
+    drv.command(0.009)  # 1.8 s away
+    wait_until(lambda: peer.position_counts > drv.to_counts(0.0005), 1.0, "motion")
+    drv._hb_stop.set()  # the heartbeat thread stops, as in a frozen process (the rest of this one goes on)
+    t0 = time.monotonic()
+    wait_until(lambda: peer.drive_state == "QUICK STOP ACTIVE", 1.0, "the drive's quick stop")
+    assert time.monotonic() - t0 <= 0.15 + SLACK_S
+    stopped_at = peer.position_counts
+    assert stopped_at < drv.to_counts(0.005)  # stopped mid-move
+    st = wait_until(lambda: (s := drv.state()).link is LinkState.FAULT and s, 1.0, "the driver's FAULT")
+    assert "QUICK STOP ACTIVE" in st.fault and "missed the workstation's heartbeat" in st.fault, st.fault
+    drv.command(0.009)
+    drv.hold()  # nothing the loop does takes the drive out of its stop
+    assert stays_false(lambda: peer.drive_state != "QUICK STOP ACTIVE" or peer.position_counts != stopped_at, 0.2)
+    assert drv._network is not None
+    drv._start_heartbeat_producer(drv._network)  # the process runs again
+    drv.reset()
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    assert peer.drive_state == "OPERATION ENABLED" and peer.position_counts == stopped_at  # no jump
+    wait_until(lambda: (drv.command(0.006), peer.position_counts == drv.to_counts(0.006))[1], 2.0, "motion again")
+
+
+def test_latch_estop_quick_stops_and_neither_hold_nor_close_undoes_it(make_peer, make_driver) -> None:
+    peer = make_peer()
+    drv = make_driver(max_speed_m_s=0.005)
+    drv.command(0.009)  # 1.8 s away
+    wait_until(lambda: peer.position_counts > drv.to_counts(0.0005), 1.0, "motion")
+    what = drv.latch_estop()
+    assert what == "drive quick stop (controlword 0x0002)"
+    st = drv.state()
+    assert st.link is LinkState.FAULT and st.fault == "e-stop latched robot-side: drive quick stop"
+    wait_until(lambda: peer.drive_state == "QUICK STOP ACTIVE", 0.5, "the drive's quick stop")
+    stopped_at = peer.position_counts
+    assert stopped_at < drv.to_counts(0.005)
+    n = peer.stats().targets_acted_on
+    drv.command(0.002)  # the loop holds after an e-stop: a target and a halt go nowhere
+    drv.hold()
+    assert stays_false(lambda: peer.drive_state != "QUICK STOP ACTIVE", 0.2)
+    assert peer.stats().targets_acted_on == n and peer.position_counts == stopped_at
+    drv.reset()  # the operator's reset: enabled again where it stopped
+    assert drv.state().link is LinkState.READY, drv.state().fault
+    assert peer.drive_state == "OPERATION ENABLED" and peer.position_counts == stopped_at
+    wait_until(lambda: (drv.command(0.002), peer.position_counts == drv.to_counts(0.002))[1], 2.0, "motion again")
+    drv.latch_estop()
+    wait_until(lambda: peer.drive_state == "QUICK STOP ACTIVE", 0.5, "the second quick stop")
+    drv.close()  # a close after an e-stop leaves the drive stopped
+    assert stays_false(lambda: peer.drive_state != "QUICK STOP ACTIVE", 0.2)
+    assert peer.stats().quick_stops == 2
+
+
+def test_close_switches_the_consumer_heartbeat_off(make_peer, make_driver) -> None:
+    """A deliberate close is no lost workstation: the drive stays enabled, holding position."""
+    peer = make_peer()
+    drv = make_driver(master_heartbeat_ms=50, drive_heartbeat_timeout_ms=120)
+    wait_until(lambda: (drv.command(0.001), peer.position_counts == drv.to_counts(0.001))[1], 1.0, "1 mm")
+    drv.close()
+    assert peer.node is not None and peer.node.sdo[0x1016][1].raw == 0
+    assert stays_false(lambda: peer.drive_state != "OPERATION ENABLED", 0.4)
+    assert peer.heartbeat_events == 0

@@ -62,6 +62,12 @@ def test_limits_and_timeouts_have_an_upper_bound(field: str, upper: float) -> No
         ("heartbeat_timeout_s", 0.05),  # not above the 100 ms heartbeat
         ("velocity_unit", "furlongs"),
         ("port", 70000),
+        ("master_node_id", 1),  # the drive's own id
+        ("master_node_id", 0),
+        ("master_heartbeat_ms", 5),
+        ("master_heartbeat_ms", 1000),
+        ("drive_heartbeat_timeout_ms", 100),  # not above one 100 ms period
+        ("drive_heartbeat_timeout_ms", 301),  # more than 3 periods
     ],
 )
 def test_bad_config_raises_value_error_naming_the_field(field: str, value: object) -> None:

@@ -1,7 +1,9 @@
 """Bringing the CiA 402 cable drive up: the steps of ``CanopenCable.connect()``, in that order.
 
 Open the bus; find the node (an SDO read of the device type, which must be CiA 402); set the
-heartbeat producer (0x1017) and wait for a heartbeat; NMT PRE-OPERATIONAL; choose the position
+heartbeat producer (0x1017) and wait for a heartbeat; make the drive watch the workstation's
+own heartbeat (:func:`supervise_master`: consumer heartbeat 0x1016, abort connection option
+0x6007 = quick stop); NMT PRE-OPERATIONAL; choose the position
 mode from the supported drive modes 0x6502 (:func:`choose_mode`); map the PDOs
 (:func:`configure_pdos`); write the profile limits; NMT OPERATIONAL; clear a pending fault
 (:func:`fault_reset`); zero (or :func:`home`); enable (CiA 402 state machine to OPERATION
@@ -109,6 +111,33 @@ def start_heartbeat(node: BaseNode402, cfg: CableConfig, deadline: float) -> Non
         node.nmt.wait_for_heartbeat(max(0.1, deadline - time.monotonic()))
     except NmtError as exc:
         raise CableError(f"no heartbeat from node {cfg.node_id}") from exc
+
+
+def supervise_master(node: BaseNode402, cfg: CableConfig) -> None:
+    """Make the drive quick-stop when the workstation's heartbeat stops (it must already be produced).
+
+    Writes the abort connection option 0x6007 = 3 (quick stop) first, then the consumer heartbeat
+    0x1016 sub 1 = (``master_node_id`` << 16) | ``drive_heartbeat_timeout_ms``, and reads both
+    back: a drive that does not keep them cannot watch the workstation, so bring-up fails.
+    """
+    entry = c.consumer_heartbeat(cfg.master_node_id, cfg.drive_heartbeat_timeout_ms)
+    try:
+        node.sdo[c.ABORT_CONNECTION_OPTION].raw = c.ABORT_QUICK_STOP
+        node.sdo[c.CONSUMER_HEARTBEAT][1].raw = entry
+        option = int(node.sdo[c.ABORT_CONNECTION_OPTION].raw)
+        got = int(node.sdo[c.CONSUMER_HEARTBEAT][1].raw)
+    except (canopen.SdoAbortedError, KeyError) as exc:
+        raise CableError(f"the drive refused the heartbeat supervision (0x1016 / 0x6007): {exc}") from exc
+    if option != c.ABORT_QUICK_STOP or got != entry:
+        raise CableError(
+            f"the drive did not keep the heartbeat supervision (0x6007 = {option}, 0x1016 sub 1 = 0x{got:08X}; "
+            f"wrote {c.ABORT_QUICK_STOP} and 0x{entry:08X})"
+        )
+
+
+def release_master(node: BaseNode402) -> None:
+    """Switch the drive's consumer heartbeat off (0x1016 sub 1 = 0): a deliberate close is no loss."""
+    node.sdo[c.CONSUMER_HEARTBEAT][1].raw = 0
 
 
 def position_mode(node: BaseNode402, cfg: CableConfig) -> int:

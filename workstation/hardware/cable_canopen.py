@@ -6,7 +6,9 @@ EPOS-class drive. ``connect()`` runs the bring-up of :mod:`workstation.hardware.
 the python-can notifier (status frames, heartbeats, EMCY): a sender (``command()`` only leaves
 the latest target in a one-slot mailbox that the sender polls every 1 ms while streaming, so
 it never waits for the bus nor makes a system call) and a supervisor (every 10 ms: latches
-link faults, reads the error code 0x603F over SDO after a drive fault).
+link faults, reads the error code 0x603F over SDO after a drive fault). A third thread produces
+the workstation's heartbeat, which the drive watches (0x1016): when this process dies or
+freezes, the drive quick-stops by itself (0x6007). ``latch_estop()`` quick-stops it on purpose.
 
 ``state()``, ``command()`` and ``hold()`` may be called from the loop's thread while the
 others run; ``connect()``, ``reset()`` and ``close()`` block and belong to one control thread.
@@ -34,6 +36,7 @@ from workstation.hardware.cable_config import CableConfig
 log = logging.getLogger(__name__)
 
 _HALT = object()  # mailbox item: halt the drive where it is
+_QUICK_STOP = object()  # mailbox item: quick stop (the e-stop latched robot-side)
 
 
 class CanopenCable:
@@ -52,8 +55,12 @@ class CanopenCable:
         self._tx_lock = threading.Lock()  # serialises use of RPDO1 (sender thread vs reset)
         self._stop = threading.Event()
         # The mailbox from command()/hold() to the sender: one slot, written and read atomically.
-        self._slot: int | object | None = None  # a target [counts], _HALT, or None (nothing)
+        self._slot: int | object | None = None  # a target [counts], _HALT, _QUICK_STOP, or None (nothing)
+        self._quick_stop = False  # latched by latch_estop(): nothing but the quick stop goes out until reset
         self._threads: list[threading.Thread] = []
+        self._hb_stop = threading.Event()
+        self._hb_thread: threading.Thread | None = None
+        self.heartbeats_sent = 0  # the workstation's heartbeats on the bus (0x700 + master_node_id)
         self._network: canopen.Network | None = None
         self._node: BaseNode402 | None = None
         self._rpdo: Any = None
@@ -121,10 +128,31 @@ class CanopenCable:
         self._slot = self._offset_c + round(position_m * self._cpm)
 
     def hold(self) -> None:
-        """Stop commanding and halt the drive where it is (controlword bit 8, target = measured)."""
+        """Stop commanding and halt the drive where it is (controlword bit 8, target = measured).
+
+        A halt is sent only to a drive in OPERATION ENABLED, and never after ``latch_estop()``: its
+        controlword is "enable operation", which would take a quick-stopped drive out of its stop.
+        """
         self._streaming = False
-        if self._node is not None:
+        if self._node is not None and not self._quick_stop:
             self._slot = _HALT
+
+    def latch_estop(self) -> str:
+        """Quick-stop the drive (controlword 0x0002) and latch FAULT until ``reset()``. Never blocks.
+
+        The sender thread sends it within ~1 ms (10 ms when idle); from then on nothing else goes
+        out (no target, no halt) until ``reset()`` enables the drive again. Returns what was latched.
+        """
+        if self._node is None:
+            return "nothing latched (the drive is not connected)"
+        self._quick_stop = True
+        self._slot = _QUICK_STOP
+        with self._lock:
+            self._streaming = False
+            self._link = LinkState.FAULT
+            self._fault = "e-stop latched robot-side: drive quick stop"
+            self._drive_fault = False
+        return "drive quick stop (controlword 0x0002)"
 
     def reset(self) -> None:
         """Clear a fault: fault reset on the drive, or reconnect after a lost link. Blocks.
@@ -162,12 +190,28 @@ class CanopenCable:
             self._set_fault(f"reset failed: {exc}")
 
     def close(self) -> None:
-        """Halt the drive (it stays enabled, holding position) and release the bus. Safe in any state."""
+        """Halt the drive (it stays enabled, holding position), switch its consumer heartbeat off, and
+        release the bus. Safe in any state.
+
+        A quick-stopped drive (``latch_estop()``) gets its quick stop again instead of a halt. The
+        consumer heartbeat goes off only on a live link: a deliberate close is no lost workstation.
+        """
         if self._rpdo is not None:
+            now = time.monotonic()
             with self._lock:
                 hold_at = self._pos_counts
+                enabled = c.state_name(self._sw) == "OPERATION ENABLED"
+                live = now - self._stamp <= self.config.status_timeout_s and not self._heartbeat_lost_locked(now)
             with contextlib.suppress(Exception):  # closing a lost link
-                self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_HALT, hold_at)
+                if self._quick_stop:
+                    self._send(c.CMD_QUICK_STOP, hold_at)
+                elif enabled:
+                    self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_HALT, hold_at)
+            if live and self._node is not None:
+                try:
+                    bringup.release_master(self._node)
+                except Exception as exc:  # the drive will quick-stop once our heartbeat ends
+                    log.warning("cable drive: consumer heartbeat not switched off (%s)", exc)
         self._teardown()
         with self._lock:
             self._link = LinkState.DISCONNECTED
@@ -191,6 +235,7 @@ class CanopenCable:
 
     # ------------------------------------------------------------------------ bring-up
     def _bring_up(self, initial: bool) -> None:
+        self._quick_stop = False
         with self._lock:
             self._link = LinkState.CONNECTING
             self._fault = ""
@@ -228,10 +273,12 @@ class CanopenCable:
         bringup.connect_bus(network, cfg)
         node = bringup.add_drive(network, cfg, self._on_heartbeat, self._on_emcy)
         self._node = node
+        self._start_heartbeat_producer(network)
 
         deadline = time.monotonic() + cfg.connect_timeout_s
         bringup.find_drive(node, cfg, deadline)
         bringup.start_heartbeat(node, cfg, deadline)
+        bringup.supervise_master(node, cfg)
         with self._lock:
             was_operational = self._nmt_state == c.NMT_OPERATIONAL and not self._booted
             self._booted = False
@@ -290,8 +337,11 @@ class CanopenCable:
             self._error_code = self._emcy_code = 0
 
     def _recover_drive(self) -> None:
-        """Reset path for a live link: fault reset if faulted, then enable again (keeps the zero)."""
+        """Reset path for a live link: fault reset if faulted, then enable again (keeps the zero);
+        a quick-stopped drive (``latch_estop()``, a missed heartbeat) is enabled again too."""
         assert self._node is not None
+        self._quick_stop = False
+        self._drain()
         if self._statusword() & c.SW_FAULT:
             self._fault_reset()
         if bringup.mode_display(self._node) != self._mode:
@@ -353,6 +403,8 @@ class CanopenCable:
             reason = "drive fault"
         elif c.state_name(self._sw) != "OPERATION ENABLED":
             reason = f"the drive left OPERATION ENABLED ({c.state_name(self._sw)})"
+            if self._emcy_code == c.EMCY_HEARTBEAT:
+                reason += f": it missed the workstation's heartbeat (EMCY {c.error_text(c.EMCY_HEARTBEAT)})"
         if reason:
             self._link = LinkState.FAULT
             self._fault = reason
@@ -412,10 +464,16 @@ class CanopenCable:
             with self._lock:
                 self._check_locked(now)
                 live = self._link is LinkState.READY
+                enabled = c.state_name(self._sw) == "OPERATION ENABLED"
                 hold_at = self._pos_counts
             try:
-                if item is _HALT:
-                    self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_HALT, hold_at)
+                if item is _QUICK_STOP:
+                    self._send(c.CMD_QUICK_STOP, hold_at)
+                elif self._quick_stop:
+                    continue  # latched: nothing but the quick stop until reset()
+                elif item is _HALT:
+                    if enabled:  # a halt's controlword would enable a drive in any other state
+                        self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_HALT, hold_at)
                 elif live and isinstance(item, int):
                     if pp:
                         self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY, item)
@@ -446,12 +504,42 @@ class CanopenCable:
                     if code:
                         self._error_code = code
 
+    def _start_heartbeat_producer(self, network: canopen.Network) -> None:
+        self._hb_stop.clear()
+        self._hb_thread = threading.Thread(
+            target=self._produce_heartbeat, args=(network,), name="cable-heartbeat", daemon=True
+        )
+        self._hb_thread.start()
+
+    def _produce_heartbeat(self, network: canopen.Network) -> None:
+        """The workstation's heartbeat (COB-ID 0x700 + ``master_node_id``, NMT OPERATIONAL) every
+        ``master_heartbeat_ms``, from this thread only: a frozen or killed process stops it (a
+        kernel-side periodic send, as socketcan's broadcast manager offers, would go on)."""
+        period = self.config.master_heartbeat_ms / 1000.0
+        cob_id = c.HEARTBEAT_COB_BASE + self.config.master_node_id
+        frame = bytes([c.NMT_OPERATIONAL])
+        next_t = time.monotonic()
+        while True:
+            try:
+                network.send_message(cob_id, frame)
+                self.heartbeats_sent += 1
+            except Exception as exc:  # a broken bus: the sender and the status timeout report it
+                log.debug("cable drive: heartbeat not sent: %s", exc)
+            next_t += period
+            now = time.monotonic()
+            if next_t < now:  # fell behind (a stall): send at once, then resume the period from now
+                next_t = now
+            if self._hb_stop.wait(next_t - now):
+                return
+
     def _teardown(self) -> None:
         self._stop.set()
-        for t in self._threads:
-            if t is not threading.current_thread():
+        self._hb_stop.set()
+        for t in [*self._threads, self._hb_thread]:
+            if t is not None and t is not threading.current_thread():
                 t.join(timeout=2.0)
         self._threads = []
+        self._hb_thread = None
         network, self._network, self._node, self._rpdo = self._network, None, None, None
         if network is not None:
             try:

@@ -38,6 +38,9 @@ LIMITS: dict[str, tuple[float, str]] = {
 }
 """Upper bounds of the limits and timeouts (value, why): a larger value switches a check off."""
 
+MASTER_HEARTBEAT_MS = (10, 250)
+"""Range of the workstation's heartbeat period [ms]: the drive's consumer time is at most 3 periods."""
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class CableConfig:
@@ -83,6 +86,12 @@ class CableConfig:
         sdo_timeout_s: SDO response timeout [s].
         velocity_unit: the drive's velocity unit: "counts_per_s" (CiA 402 position units per s) or
             "rpm" (motor rpm, as an EPOS2 uses); accelerations follow (per s).
+        master_node_id: the workstation's node id, 1..127, ≠ ``node_id``: its heartbeat goes out
+            on COB-ID 0x700 + id, and the drive's consumer heartbeat (0x1016) watches that id.
+        master_heartbeat_ms: the workstation's heartbeat period [ms], in 10..250.
+        drive_heartbeat_timeout_ms: the drive's consumer heartbeat time (0x1016) [ms], above one
+            and at most 3 heartbeat periods: without a heartbeat for that long the drive quick-stops
+            (abort connection option 0x6007 = 3), so a dead or frozen workstation stops it.
     """
 
     encoder_counts_per_rev: int = field(metadata={"help": "encoder lines per motor revolution"})
@@ -112,6 +121,9 @@ class CableConfig:
     connect_timeout_s: float = 3.0
     sdo_timeout_s: float = 0.3
     velocity_unit: str = "counts_per_s"
+    master_node_id: int = 127
+    master_heartbeat_ms: int = 100
+    drive_heartbeat_timeout_ms: int = 250
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ValueError:
@@ -162,6 +174,19 @@ class CableConfig:
             raise bad("heartbeat_ms", "must be an integer in 0..65535")
         if self.heartbeat_ms and not self.heartbeat_timeout_s > self.heartbeat_ms / 1000.0:
             raise bad("heartbeat_timeout_s", f"must exceed the heartbeat period ({self.heartbeat_ms} ms)")
+        if not (isinstance(self.master_node_id, int) and 1 <= self.master_node_id <= 127):
+            raise bad("master_node_id", "must be an integer in 1..127")
+        if self.master_node_id == self.node_id:
+            raise bad("master_node_id", "must differ from the drive's node_id")
+        lo, hi = MASTER_HEARTBEAT_MS
+        if not (isinstance(self.master_heartbeat_ms, int) and lo <= self.master_heartbeat_ms <= hi):
+            raise bad("master_heartbeat_ms", f"must be an integer in {lo}..{hi} [ms]")
+        hb, consumer = self.master_heartbeat_ms, self.drive_heartbeat_timeout_ms
+        if not (isinstance(consumer, int) and hb < consumer <= 3 * hb):
+            raise bad(
+                "drive_heartbeat_timeout_ms",
+                f"must be an integer above one and at most 3 heartbeat periods ({hb}..{3 * hb} ms]",
+            )
         if round(self.max_position_m * self.counts_per_m) > _INT32_MAX // 2:
             raise bad("max_position_m", "times counts_per_m overflows the drive's 32-bit position")
 

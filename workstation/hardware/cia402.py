@@ -11,8 +11,10 @@ from pathlib import Path
 
 # Object dictionary indices used by the driver and the peer.
 ERROR_REGISTER = 0x1001
+CONSUMER_HEARTBEAT = 0x1016  # sub 1: (producer node id << 16) | consumer time [ms]; 0 = off
 PRODUCER_HEARTBEAT_MS = 0x1017
 DEVICE_TYPE = 0x1000
+ABORT_CONNECTION_OPTION = 0x6007  # the drive's reaction to a heartbeat (or other connection) loss
 ERROR_CODE = 0x603F
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
@@ -44,6 +46,7 @@ CW_FAULT_RESET = 0x0080  # rising edge clears a fault
 CW_HALT = 0x0100
 
 CMD_DISABLE_VOLTAGE = 0x0000
+CMD_QUICK_STOP = 0x0002
 CMD_SHUTDOWN = 0x0006
 CMD_SWITCH_ON = 0x0007
 CMD_ENABLE_OPERATION = 0x000F
@@ -116,6 +119,21 @@ ERROR_TEXT: dict[int, str] = {
 }
 
 SYNC_COB_ID = 0x80  # CiA 301 default COB-ID of the SYNC message
+HEARTBEAT_COB_BASE = 0x700  # CiA 301: a node's heartbeat goes out on 0x700 + node id (one byte: NMT state)
+
+# Abort connection option codes (0x6007), CiA 402-2.
+ABORT_NO_ACTION = 0
+ABORT_FAULT = 1
+ABORT_DISABLE_VOLTAGE = 2
+ABORT_QUICK_STOP = 3
+
+EMCY_HEARTBEAT = 0x8130  # CiA 301 error code: life guard or heartbeat error
+
+
+def consumer_heartbeat(producer_id: int, time_ms: int) -> int:
+    """The 0x1016 entry that watches node ``producer_id``'s heartbeat with a consumer time [ms]."""
+    return (producer_id & 0x7F) << 16 | (time_ms & 0xFFFF)
+
 
 NMT_OPERATIONAL = 5
 NMT_PRE_OPERATIONAL = 127

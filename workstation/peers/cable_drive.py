@@ -1,6 +1,8 @@
 """The cable peer's drive model: a CiA 402 position drive without a bus.
 
-- The CiA 402 state machine, driven by controlwords (:meth:`DriveModel.controlword`).
+- The CiA 402 state machine, driven by controlwords (:meth:`DriveModel.controlword`); a quick
+  stop (controlword or the drive's own reaction, :meth:`DriveModel.quick_stop`) stops at once
+  and stays in QUICK STOP ACTIVE (quick stop option codes 5..8) until "enable operation".
 - Profile position (a rising edge of controlword bit 4 latches the pending target; "change set
   immediately" is always honoured), cyclic synchronous position (the target applies on
   arrival) and homing methods 35/37 (the current position becomes the home offset 0x607C).
@@ -35,6 +37,7 @@ class PeerStats:
             the software limits clamp them [counts] (None before the first).
         last_target_counts: the latest such target [counts] (None before the first).
         max_speed_counts_s: the highest speed the model moved at [counts/s].
+        quick_stops: how often the drive entered QUICK STOP ACTIVE.
     """
 
     targets_acted_on: int
@@ -42,6 +45,7 @@ class PeerStats:
     max_target_counts: int | None
     last_target_counts: int | None
     max_speed_counts_s: float
+    quick_stops: int = 0
 
 
 class DriveModel:
@@ -82,6 +86,7 @@ class DriveModel:
         self._max_target: int | None = None
         self._last_target: int | None = None
         self._max_speed = 0.0
+        self._quick_stops = 0
 
     # ------------------------------------------------------------------------------ inputs
     def set_mode(self, mode: int) -> None:
@@ -118,8 +123,7 @@ class DriveModel:
         if command == "DISABLE VOLTAGE":
             self.state = "SWITCH ON DISABLED"
         elif command == "QUICK STOP":
-            self.state = "QUICK STOP ACTIVE" if state == "OPERATION ENABLED" else "SWITCH ON DISABLED"
-            self._target = self.position
+            self.quick_stop()
         elif command == "SHUTDOWN":
             if state in ("SWITCH ON DISABLED", "SWITCHED ON", "OPERATION ENABLED"):
                 self.state = "READY TO SWITCH ON"
@@ -146,6 +150,24 @@ class DriveModel:
                 self._homing_status = 0
             else:
                 self._homing_status = c.SW_FOLLOWING_ERROR  # homing error: method not modelled
+
+    def quick_stop(self) -> None:
+        """Quick stop (the controlword's, or the drive's reaction to a lost connection): an enabled
+        drive stops where it is and stays in QUICK STOP ACTIVE; a switched-on one is switched off."""
+        if self.state == "OPERATION ENABLED":
+            self.state = "QUICK STOP ACTIVE"
+            self._quick_stops += 1
+        elif self.state in ("READY TO SWITCH ON", "SWITCHED ON"):
+            self.state = "SWITCH ON DISABLED"
+        self._target = self.position
+        self._homing = None
+
+    def disable_voltage(self) -> None:
+        """Disable voltage (a reaction to a lost connection): the power stage goes off, FAULT stays."""
+        if self.state != "FAULT":
+            self.state = "SWITCH ON DISABLED"
+        self._target = self.position
+        self._homing = None
 
     def fault(self, code: int) -> None:
         """Go to FAULT with ``code`` in 0x603F, stopping where it is."""
@@ -192,7 +214,9 @@ class DriveModel:
 
     def stats(self) -> PeerStats:
         """What the model has seen (see :class:`PeerStats`)."""
-        return PeerStats(self._n_targets, self._min_target, self._max_target, self._last_target, self._max_speed)
+        return PeerStats(
+            self._n_targets, self._min_target, self._max_target, self._last_target, self._max_speed, self._quick_stops
+        )
 
     def _act_on_target(self, value: int, relative: bool = False) -> None:
         self._n_targets += 1

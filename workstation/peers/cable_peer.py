@@ -5,7 +5,10 @@ For tests and demos without hardware. :class:`CablePeer` is python-canopen's own
 over SDO) loading the driver's object dictionary (``cia402.eds_path()``), around the drive model
 of :mod:`workstation.peers.cable_drive` stepped on a tick thread. The status TPDO goes out on its
 event timer (0x1800 sub 5) and whenever the statusword changes (transmission types 254/255), or
-on every n-th SYNC (types n = 1..240). ``main`` is ``workstation peers cable``.
+on every n-th SYNC (types n = 1..240). The consumer heartbeat (0x1016 sub 1) watches the
+master's heartbeat: once one has arrived, a gap longer than the consumer time is a heartbeat
+event (EMCY 0x8130) and the drive reacts as 0x6007 says (1 fault, 2 disable voltage, 3 quick
+stop). ``main`` is ``workstation peers cable``.
 
 **Peer-only test hooks** (a real drive has none of these): :meth:`CablePeer.inject_fault`
 (FAULT with an error code in 0x603F and an EMCY), :meth:`CablePeer.set_silent` (the node stops
@@ -94,6 +97,14 @@ class CablePeer:
         self._last_sw_sent: int | None = None
         self._next_tpdo = 0.0
         self._sync_count = 0
+        # Consumer heartbeat (0x1016 sub 1): the watched node, its consumer time [s], the last
+        # heartbeat's arrival (None: not yet, so not watched yet) and whether the gap was reported.
+        self._hb_node: int | None = None
+        self._hb_time_s = 0.0
+        self._hb_last: float | None = None
+        self._hb_lost = False
+        self.heartbeat_events = 0
+        """Heartbeat events: the master's heartbeat missed for longer than the consumer time."""
 
     # ----------------------------------------------------------------------------- lifecycle
     def start(self) -> CablePeer:
@@ -214,11 +225,53 @@ class CablePeer:
             self._pdo_dirty = True
             return
         value = int(od.decode_raw(data))
+        if index == c.CONSUMER_HEARTBEAT and subindex == 1:
+            self._watch_heartbeat(value >> 16 & 0x7F, value & 0xFFFF)
+            return
         if index == c.MODES_OF_OPERATION and value != 0:
             bit = c.MODE_SUPPORT_BIT.get(value, 0)
             if not bit & self._supported:
                 raise canopen.SdoAbortedError(0x06090030)  # value range of parameter exceeded
         self._apply(index, value)
+
+    def _watch_heartbeat(self, node_id: int, time_ms: int) -> None:
+        """A write of 0x1016 sub 1: watch ``node_id``'s heartbeat with ``time_ms`` (0 or node 0: off)."""
+        assert self._network is not None
+        with self._lock:
+            if self._hb_node is not None:
+                with contextlib.suppress(KeyError, ValueError):
+                    self._network.unsubscribe(c.HEARTBEAT_COB_BASE + self._hb_node, self._on_master_heartbeat)
+            on = node_id != 0 and time_ms != 0
+            self._hb_node = node_id if on else None
+            self._hb_time_s = time_ms / 1000.0
+            self._hb_last, self._hb_lost = None, False
+            if on:
+                self._network.subscribe(c.HEARTBEAT_COB_BASE + node_id, self._on_master_heartbeat)
+
+    def _on_master_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """The watched node's heartbeat (notifier thread): monitoring starts with the first one."""
+        with self._lock:
+            self._hb_last = time.monotonic()
+            self._hb_lost = False
+
+    def _check_heartbeat(self, now: float) -> None:
+        """Tick: a heartbeat gap beyond the consumer time is a heartbeat event: EMCY 0x8130 and the
+        abort connection option 0x6007 (the model's reaction), once per gap."""
+        with self._lock:
+            if self._hb_last is None or self._hb_lost or now - self._hb_last <= self._hb_time_s:
+                return
+            self._hb_lost = True
+            self.heartbeat_events += 1
+            option = self._get(c.ABORT_CONNECTION_OPTION)
+            if option == c.ABORT_FAULT:
+                self._model.fault(c.EMCY_HEARTBEAT)
+            elif option == c.ABORT_DISABLE_VOLTAGE:
+                self._model.disable_voltage()
+            elif option == c.ABORT_QUICK_STOP:
+                self._model.quick_stop()
+        if self.node is not None:
+            with contextlib.suppress(Exception):  # a silent or closed bus
+                self.node.emcy.send(c.EMCY_HEARTBEAT, 0x10)  # error register bit 4: communication
 
     def _on_rpdo(self, pdo_map: Any) -> None:
         """An RPDO arrived: store its objects, then act on them (the controlword last)."""
@@ -280,6 +333,7 @@ class CablePeer:
         if self._pdo_dirty and operational:
             self._pdo_dirty = False
             self._reload_pdos()
+        self._check_heartbeat(now)  # a drive watches its master even when unplugged or pre-operational
         with self._lock:
             self._model.move(now, dt)
             sw = self._model.statusword()
@@ -399,6 +453,9 @@ def main(argv: list[str]) -> int:
             "max_target_counts": s.max_target_counts,
             "last_target_counts": s.last_target_counts,
             "max_speed_counts_s": s.max_speed_counts_s,
+            "drive_state": peer.drive_state,
+            "quick_stops": s.quick_stops,
+            "heartbeat_events": peer.heartbeat_events,
         }
         print(json.dumps(summary), flush=True)
     return 0
