@@ -341,6 +341,57 @@ def test_protective_stop_shows_refuses_and_is_resumable(ur_peers: Any, arms: Any
     assert peer.stats()["servoj_packets"] == sent + len(back)
 
 
+def test_latch_estop_puts_the_robot_into_a_protective_stop_until_reset(ur_peers: Any, arms: Any) -> None:
+    peer = ur_peers("--q0", Q0_ARG)
+    arm = arms(peer.host)
+    arm.connect()
+    period = arm.config.period_s
+    targets = sine_targets(np.array(Q0), 100, period)
+    stream(arm, targets, period)
+    t0 = time.monotonic()
+    assert arm.latch_estop() == "UR protective stop"
+    assert time.monotonic() - t0 < 0.05  # about a controller cycle, on the loop's thread
+    s = arm.state()
+    assert s.link == LinkState.FAULT and s.fault == "e-stop latched robot-side: UR protective stop"
+    stats = peer.stats()
+    assert stats["safety_mode"] == 3 and stats["protective_stops"] == 1  # on the robot: its safety system
+    assert stats["runtime_state"] == 1  # the control script stopped with it
+    sent, q_stopped = stats["servoj_packets"], stats["q"]
+    for q in targets[-5:]:
+        arm.command(q)  # nothing goes out while latched
+    arm.hold()
+    assert peer.stats()["servoj_packets"] == sent
+    wait_until(lambda: arm.state().safety_mode == "protective_stop", 1.0, "the stop in the RTDE stream")
+    arm.reset()  # the operator's reset: unlock (the real controller: 5 s after the stop), script again
+    s = arm.state()
+    assert s.link == LinkState.READY and s.safety_mode == "normal", s.fault
+    np.testing.assert_allclose(s.q_rad, q_stopped)
+    back = sine_targets(np.asarray(s.q_rad), 50, period, amp=0.01)
+    stream(arm, back, period)
+    wait_until(lambda: np.allclose(peer.stats()["q"], back[-1]), 1.0, "the peer at the last target", poll_s=0.0005)
+
+
+def test_latch_estop_stops_the_program_by_dashboard_when_the_script_is_not_running(ur_peers: Any, arms: Any) -> None:
+    peer = ur_peers("--q0", Q0_ARG)
+    arm = arms(peer.host)
+    arm.connect()
+    assert peer.dashboard("stop") == "Stopped"  # the control script stops (e.g. someone on the pendant)
+    wait_until(lambda: arm.state().link == LinkState.FAULT, 1.0, "the arm link fault", poll_s=0.0005)
+    assert arm.latch_estop() == "UR program stopped (dashboard stop)"
+    assert peer.stats()["commands"].get("31") is None  # no protective stop: no script to run it
+    arm.reset()
+    assert arm.state().link == LinkState.READY, arm.state().fault
+
+
+def test_latch_estop_on_a_lost_link_says_nothing_was_latched(ur_peers: Any, arms: Any) -> None:
+    peer = ur_peers("--q0", Q0_ARG)
+    arm = arms(peer.host)
+    arm.connect()
+    peer.kill()
+    wait_until(lambda: arm.state().link == LinkState.FAULT, 1.0, "the arm link fault", poll_s=0.0005)
+    assert arm.latch_estop().startswith("nothing latched (link to the robot lost")
+
+
 def test_reset_after_the_peer_restarts_reconnects(ur_peers: Any, arms: Any) -> None:
     peer = ur_peers("--q0", Q0_ARG)
     arm = arms(peer.host, connect_timeout_s=1.0)

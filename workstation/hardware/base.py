@@ -12,6 +12,9 @@ CANopen) implement these protocols. Rules for implementers:
   failed send shows up as a FAULT state.
 - ``hold()`` stops commanding and brings the device to rest where it is (``servoStop`` for the
   arm, a halt for the cable); ``close()`` releases the link. Both are safe to call in any state.
+- ``latch_estop()`` latches a stop in the device itself (the software e-stop, robot-side: a UR
+  protective stop, a drive quick stop), leaves the link FAULT until ``reset()`` and returns what
+  it latched; it is called on the loop's thread, so it blocks at most about a controller cycle.
 """
 
 from __future__ import annotations
@@ -90,6 +93,10 @@ class ArmDriver(Protocol):
         ...
 
     def hold(self) -> None: ...
+    def latch_estop(self) -> str:
+        """Latch a stop on the robot itself (protective stop, or the program stopped); what was latched."""
+        ...
+
     def reset(self) -> None:
         """Try to clear a fault (reconnect if the link was lost)."""
         ...
@@ -107,6 +114,10 @@ class CableDriver(Protocol):
         ...
 
     def hold(self) -> None: ...
+    def latch_estop(self) -> str:
+        """Quick-stop the drive and latch it until ``reset()``; what was latched."""
+        ...
+
     def reset(self) -> None:
         """Try to clear a fault (fault reset on the drive, or reconnect)."""
         ...

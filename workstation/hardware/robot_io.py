@@ -13,6 +13,7 @@ None (a lost link, a protective stop, a drive fault, a stale measurement).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,7 @@ from workstation.hardware.base import ArmDriver, ArmState, CableDriver, CableSta
 from workstation.kinematics import RobotModel, SnakePlant
 
 _USABLE = (LinkState.READY, LinkState.MOVING)
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +95,7 @@ class RobotIO:
         self.kind = kind
         self.commands = 0
         self._tip_cache: tuple[bytes, FloatArray] | None = None  # (q bytes, tip): one entry
+        self._latched: dict[str, str] = {}  # device → what latch_estop() latched on it, until reset()
 
     def connect(self) -> None:
         """Connect both drivers (blocking; failures leave the link in FAULT with the reason)."""
@@ -133,12 +136,28 @@ class RobotIO:
         self.arm.hold()
         self.cable.hold()
 
+    def latch_estop(self) -> str:
+        """Latch the e-stop on the robot side too: the drive's quick stop first (it only posts a
+        frame), then the arm's (a protective stop: about a controller cycle).
+
+        The loop calls it every period while the e-stop is latched; a device is latched once, and
+        again only when its link is usable again (someone reset it meanwhile). Returns what is
+        latched, e.g. "cable: drive quick stop (…); arm: UR protective stop" (logged when new).
+        """
+        for name, dev in (("cable", self.cable), ("arm", self.arm)):
+            if name not in self._latched or dev.state().link in _USABLE:
+                self._latched[name] = dev.latch_estop()
+                log.warning("e-stop latched robot-side: %s: %s", name, self._latched[name])
+        return "; ".join(f"{k}: {v}" for k, v in self._latched.items())
+
     def reset(self) -> None:
-        """Try to clear faults on both (may block: reconnects). Never on the loop thread."""
+        """Try to clear faults on both (may block: reconnects). Never on the loop thread. The
+        robot-side e-stop latches are forgotten afterwards (the next e-stop latches both again)."""
         if self.arm.state().link not in _USABLE or self.arm.state().safety_mode not in ("normal", "reduced"):
             self.arm.reset()
         if self.cable.state().link not in _USABLE:
             self.cable.reset()
+        self._latched = {}
 
     def close(self) -> None:
         self.hold()

@@ -2,7 +2,8 @@
 
 Each reaches the commanded position at once (before the next ``state()``), as in the headless
 simulation. They implement ``ArmDriver`` / ``CableDriver`` like the network drivers, including
-link states, so the control service treats simulation and hardware alike. ``inject_fault`` is
+link states, so the control service treats simulation and hardware alike, and latch the e-stop
+as the hardware does (``latch_estop``: a protective stop, a quick stop). ``inject_fault`` is
 for tests of the service's fault handling.
 """
 
@@ -67,6 +68,16 @@ class SimArm:
             if self._state.link is LinkState.MOVING:
                 self._state = replace(self._state, stamp_s=time.monotonic(), link=LinkState.READY)
 
+    def latch_estop(self) -> str:
+        """A protective stop, as the UR driver's: FAULT and safety mode "protective_stop" until ``reset``."""
+        with self._lock:
+            st = self._state
+            if st.link in (LinkState.DISCONNECTED, LinkState.CONNECTING):
+                return "nothing latched (the simulated arm is not connected)"
+            fault = st.fault if st.link is LinkState.FAULT else "e-stop latched robot-side: simulated protective stop"
+            self._state = ArmState(st.q_rad, time.monotonic(), LinkState.FAULT, fault, st.robot_mode, "protective_stop")
+        return "simulated protective stop"
+
     def reset(self) -> None:
         """Clear a fault or a protective stop (as unlocking it on the robot would)."""
         with self._lock:
@@ -127,6 +138,16 @@ class SimCable:
         with self._lock:
             if self._state.link is LinkState.MOVING:
                 self._state = CableState(self._state.position_m, time.monotonic(), LinkState.READY)
+
+    def latch_estop(self) -> str:
+        """A quick stop, as the CANopen driver's: FAULT (no more motion) until ``reset``."""
+        with self._lock:
+            st = self._state
+            if st.link in (LinkState.DISCONNECTED, LinkState.CONNECTING):
+                return "nothing latched (the simulated cable is not connected)"
+            fault = st.fault if st.link is LinkState.FAULT else "e-stop latched robot-side: simulated quick stop"
+            self._state = CableState(st.position_m, time.monotonic(), LinkState.FAULT, fault)
+        return "simulated quick stop"
 
     def reset(self) -> None:
         with self._lock:

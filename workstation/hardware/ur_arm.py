@@ -2,7 +2,8 @@
 
 ``UrRtdeArm`` implements ``ArmDriver``: ``RTDEReceiveInterface`` for the measured state,
 ``RTDEControlInterface`` for servoJ streaming (one target per control period) and a
-``DashboardClient`` for the version check and for unlocking a protective stop. Joint space only:
+``DashboardClient`` for the version check and for unlocking a protective stop. ``latch_estop()``
+puts the robot into a protective stop (the software e-stop, latched robot-side). Joint space only:
 ``q`` [rad], shape (6,), in the UR's own joint order and zero (base, shoulder, elbow, wrist 1–3).
 
 Construct it in the control process, never on a thread that serves the UI: ur_rtde's
@@ -423,6 +424,35 @@ class UrRtdeArm:
                 self._set_fault(f"servoStop failed: {exc}")
                 return
             self._link = LinkState.READY
+
+    def latch_estop(self) -> str:
+        """Latch a stop on the robot itself, then FAULT until ``reset()``; returns what was latched.
+
+        A protective stop (ur_rtde ``triggerProtectiveStop``: the control script calls
+        ``protective_stop()``; the robot's safety system holds it until unlocked, which the real
+        controller allows 5 s after the stop), or, when the script is not running, the dashboard's
+        ``stop``. On a lost link nothing can be sent: the robot's RTDE watchdog stops the arm.
+        Blocks about a controller cycle (≈ 1 ms on the peer).
+        """
+        with self._lock:
+            self._first_target = True
+            c, dash = self._rtde_c, self._dash
+            if c is None:
+                return "nothing latched (the arm is not connected)"
+            try:
+                up = not self._link_lost and c.isConnected() and not self._hangup.hung_up()
+                if up and c.isProgramRunning():
+                    c.triggerProtectiveStop()  # returns False: the stop ends the script before it says done
+                    what = "UR protective stop"
+                elif up and dash is not None:
+                    dash.stop()
+                    what = "UR program stopped (dashboard stop)"
+                else:
+                    what = "nothing latched (link to the robot lost; its RTDE watchdog stops the arm)"
+            except (RuntimeError, OSError) as exc:
+                what = f"nothing latched (the stop request failed: {exc})"
+            self._set_fault(f"e-stop latched robot-side: {what}")
+            return what
 
     def reset(self) -> None:
         """Try to clear a fault. Blocks (up to a reconnect: seconds).

@@ -209,6 +209,7 @@ def safety_mode_name(code: int) -> str:
 CMD_NONE = 0
 CMD_SERVOJ = 11
 CMD_SERVO_STOP = 16
+CMD_PROTECTIVE_STOP = 31  # triggerProtectiveStop(): the script calls protective_stop()
 CMD_SET_WATCHDOG = 35
 CMD_STOP_SCRIPT = 255
 # Commands the script treats as real-time: processed, then "ready" again, no "done"/clear cycle.

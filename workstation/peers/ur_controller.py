@@ -1,7 +1,7 @@
 """The UR peer's controller model: robot state, registers, the control script, the servo, counters.
 
 One ``tick`` is one pass of the controller at ``rate_hz``: the emulated ur_rtde control script
-reads the command register (servoJ, servoStop, setWatchdog, stop), the RTDE watchdog may stop the
+reads the command register (servoJ, servoStop, setWatchdog, protective stop, stop), the RTDE watchdog may stop the
 program, and the joints move toward the servo target under a speed limit. The RTDE, dashboard
 and script ports change this state under ``lock``; see docs/ur-peer.md for the rules.
 """
@@ -18,6 +18,7 @@ from typing import Any
 
 from workstation.hardware.ur_protocol import (
     CMD_NONE,
+    CMD_PROTECTIVE_STOP,
     CMD_SERVO_STOP,
     CMD_SERVOJ,
     CMD_SET_WATCHDOG,
@@ -256,6 +257,10 @@ class UrController:
             elif cmd == CMD_STOP_SCRIPT:
                 self.log("stop script")
                 self.stop_program()
+                return
+            elif cmd == CMD_PROTECTIVE_STOP:  # the script's protective_stop(): the program stops with it
+                self.log("protective stop requested by the script")
+                self.protective_stop()
                 return
             else:
                 self.stats["unknown_commands"][str(cmd)] = self.stats["unknown_commands"].get(str(cmd), 0) + 1

@@ -396,6 +396,8 @@ class ControlService:
         if new_ctrl is not None:
             self.controller = new_ctrl
             self.controller.set_entry(self.holes[self._hole_index].point_m, self.holes[self._hole_index].axis)
+        if estop and self.estop_by != "control link lost":  # robot-side too (an orderly shutdown closes instead)
+            self.robot_io.latch_estop()
         st = self.robot_io.read()
         q = np.array(st.q)
         if st.fault and enabled:  # a link or the robot forbids motion: stop commanding at once
