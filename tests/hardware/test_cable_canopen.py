@@ -352,6 +352,7 @@ def test_latch_estop_quick_stops_and_neither_hold_nor_close_undoes_it(make_peer,
     drv.command(0.009)  # 1.8 s away
     wait_until(lambda: peer.position_counts > drv.to_counts(0.0005), 1.0, "motion")
     what = drv.latch_estop()
+    drv.hold()  # the loop holds in the same period: its halt must not replace the quick stop
     assert what == "drive quick stop (controlword 0x0002)"
     st = drv.state()
     assert st.link is LinkState.FAULT and st.fault == "e-stop latched robot-side: drive quick stop"
@@ -359,7 +360,7 @@ def test_latch_estop_quick_stops_and_neither_hold_nor_close_undoes_it(make_peer,
     stopped_at = peer.position_counts
     assert stopped_at < drv.to_counts(0.005)
     n = peer.stats().targets_acted_on
-    drv.command(0.002)  # the loop holds after an e-stop: a target and a halt go nowhere
+    drv.command(0.002)  # a target and a halt go nowhere
     drv.hold()
     assert stays_false(lambda: peer.drive_state != "QUICK STOP ACTIVE", 0.2)
     assert peer.stats().targets_acted_on == n and peer.position_counts == stopped_at
