@@ -16,6 +16,9 @@ from workstation.service.control_service import ControlService
 class _SlowScene:
     """Stands in for the scene recorder: its ``stop()`` (writing ``scene.viser``) takes a while."""
 
+    ended = ""
+    spool_bytes = 0
+
     def __init__(self, path: Path, release: threading.Event) -> None:
         self.path, self.release = path, release
 
@@ -34,7 +37,7 @@ def test_a_recording_being_stopped_reads_as_recording_then_done(
     import workstation.recording.manager as manager
 
     release = threading.Event()
-    monkeypatch.setattr(manager, "SceneRecorder", lambda server, path: _SlowScene(Path(path), release))
+    monkeypatch.setattr(manager, "SceneRecorder", lambda server, path, **kw: _SlowScene(Path(path), release))
     svc = ControlService(rate_hz=500.0)
     svc.tick()
     m = RecordingManager(svc, tmp_path, scene_server=object())

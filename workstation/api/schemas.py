@@ -180,7 +180,7 @@ class RecordingOut(_Out):
     frames: int = Field(description="control periods in the telemetry")
     gaps: int = Field(description="control periods the recorder missed (0 unless it fell behind)")
     mcap_bytes: int = Field(description="size of telemetry.mcap [bytes]")
-    viser_bytes: int = Field(description="size of scene.viser [bytes] (0 until stopped, or without a scene)")
+    viser_bytes: int = Field(description="size of scene.viser [bytes] (while recording: its spool; 0 without a scene)")
     size_bytes: int = Field(description="mcap_bytes + viser_bytes")
     scene: bool = Field(description="the 3D scene is (being) recorded too")
     started_by: str | None = Field(default=None, description="who started it (a GUI or API client id)")

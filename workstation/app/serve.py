@@ -44,14 +44,19 @@ class Workstation:
         return int(self.server.get_port())  # type: ignore[attr-defined]
 
     def close(self) -> None:
-        """Stop the API, the scene thread, the control loop and the server (idempotent)."""
-        if self.api is not None:
-            self.api.stop()
-        if self.recordings is not None:
-            self.recordings.close()  # finishes a running recording's files
-        self.viewer.stop()  # type: ignore[attr-defined]
-        self.service.stop()
-        self.server.stop()  # type: ignore[attr-defined]
+        """Finish a running recording's files first, then stop the API, the scene thread, the
+        control loop and the server; every step runs even if one before it fails (idempotent)."""
+        steps = [self.recordings.close] if self.recordings is not None else []
+        steps += [self.api.stop] if self.api is not None else []
+        steps += [self.viewer.stop, self.service.stop, self.server.stop]  # type: ignore[attr-defined]
+        errors = []
+        for step in steps:
+            try:
+                step()
+            except Exception as exc:  # noqa: BLE001 - the rest must still stop; raised below
+                errors.append(exc)
+        if errors:
+            raise errors[0]
 
 
 #: Nice value ``serve`` asks for (below 0: ahead of ordinary programs, e.g. a browser's renderer

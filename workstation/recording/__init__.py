@@ -17,6 +17,7 @@ _EXPORTS = {
     "RecordingError": "reader",
     "RecordingInfo": "manager",
     "RecordingManager": "manager",
+    "RecordingStorageError": "manager",
     "ReportError": "report",
     "Summary": "summary",
     "SummaryError": "summary",
@@ -27,6 +28,7 @@ _EXPORTS = {
     "export_csv": "export",
     "export_html": "export",
     "read_recording": "reader",
+    "read_viser": "scene",
     "summarize": "summary",
     "write_report": "report",
 }
@@ -41,9 +43,11 @@ if TYPE_CHECKING:
         RecordingBusyError,
         RecordingInfo,
         RecordingManager,
+        RecordingStorageError,
         default_recordings_dir,
     )
     from workstation.recording.reader import Recording, RecordingError, read_recording
     from workstation.recording.report import ReportError, write_report
+    from workstation.recording.scene import read_viser
     from workstation.recording.summary import Summary, SummaryError, summarize
     from workstation.recording.telemetry import TelemetryRecorder, TelemetryWriter

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.records import Channel, Message, Metadata
+from mcap.records import Channel, Header, Message, Metadata
 from mcap.stream_reader import StreamReader
 
 from workstation.core import Snapshot
@@ -83,9 +83,12 @@ def read_recording(
     with f:
         reader = StreamReader(f, skip_magic=False)
         n = 0
+        header = False
         try:
             for record in reader.records:
-                if isinstance(record, Channel):
+                if isinstance(record, Header):
+                    header = True
+                elif isinstance(record, Channel):
                     channels[record.id] = record.topic
                 elif isinstance(record, Message):
                     topic = channels.get(record.channel_id, "?")
@@ -105,7 +108,7 @@ def read_recording(
                 elif isinstance(record, Metadata):
                     rec.metadata[record.name] = dict(record.metadata)
         except Exception as exc:  # noqa: BLE001 - a killed writer leaves a partial record: stop there
-            if n == 0 and not channels:
+            if not header:  # a cut-off file with its header is an (empty) recording, cut off
                 raise RecordingError(f"{p} is not an MCAP telemetry recording ({type(exc).__name__}: {exc})") from None
             rec.truncated = True
     seqs = [int(s["seq"]) for s in rec.states]

@@ -4,7 +4,8 @@
 channels of ``workstation.recording.channels`` and writes them with the ``mcap`` writer, zstd
 chunks. ``flush()`` ends the chunk in progress and writes it to the file (the ``mcap`` writer
 otherwise ends a chunk only when it exceeds ``chunk_size``); the writer does that at least
-every ``flush_s`` seconds of wall time, so a killed process loses at most that much.
+every ``flush_s`` seconds of wall time, so a killed process loses at most that much. A write
+that fails (a full disk) cuts the file back to its last flush: readable up to there.
 
 ``TelemetryRecorder`` runs a writer on its own thread against a *snapshot source*: any object
 with ``snapshot()`` and ``snapshots_since(seq)`` (the ``ControlService``, or its replacement in
@@ -14,8 +15,10 @@ in ``seq`` (the source keeps a bounded history) is recorded as a ``gap`` event a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import threading
 import time
 from collections.abc import Iterable, Sequence
@@ -110,7 +113,13 @@ class TelemetryWriter:
         self._next_visual_t = -math.inf
         self._last_flush = time.monotonic()
         self._closed = False
-        self.flush()  # header, schemas, channels and metadata on disk before the first frame
+        #: File size at the last flush [bytes]: a readable MCAP up to there.
+        self.flushed_bytes = 0
+        try:
+            self.flush()  # header, schemas, channels and metadata on disk before the first frame
+        except BaseException:
+            self.abort()
+            raise
 
     # ---------------------------------------------------------------- writing -----------------
     def _put(self, topic: str, t_ns: int, msg: dict[str, Any], sequence: int = 0) -> None:
@@ -202,18 +211,39 @@ class TelemetryWriter:
         self._last_flush = time.monotonic()
         self.stats.flushes += 1
         self.stats.flushed_seq = self.stats.last_seq
+        self.flushed_bytes = self.bytes_written
 
     def close(self) -> None:
-        """Write the summary section and close the file (idempotent)."""
+        """Write the summary section and close the file (idempotent). If that fails the file is
+        cut back to its last flush (``abort``) and the error raised."""
         if self._closed:
             return
+        try:
+            self._w.finish()
+        except BaseException:
+            self.abort()
+            raise
         self._closed = True
-        self._w.finish()
         self.stats.flushed_seq = self.stats.last_seq
         if self._own:
             self._stream.close()
         else:
             self._stream.flush()
+
+    def abort(self) -> None:
+        """After a failed write: close the file without its summary and cut it back to its last
+        flush, so what is left reads as a recording that ends there (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        if not self._own:
+            return
+        name = getattr(self._stream, "name", None)
+        with contextlib.suppress(OSError, ValueError):
+            self._stream.close()  # its buffered tail may fail to write: cut off below anyway
+        if isinstance(name, str):
+            with contextlib.suppress(OSError):
+                os.truncate(name, self.flushed_bytes)
 
     @property
     def bytes_written(self) -> int:
@@ -331,6 +361,7 @@ class TelemetryRecorder:
             self._drain()
         except Exception as exc:  # noqa: BLE001 - reported by stop() / status, never kills the process
             self.error = f"{type(exc).__name__}: {exc}"
+            w.abort()  # readable up to its last flush
         finally:
             self.cpu_s = time.thread_time() - cpu0
 

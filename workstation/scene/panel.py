@@ -21,6 +21,22 @@ from workstation.scene.client import client_name, holder_or_tell, post
 from workstation.service import ControlPort
 
 
+def record_status(active: Any) -> str:
+    """The *Recording* folder's status line for the running recording ``active`` (a
+    ``RecordingInfo``; None: not recording): REC with its time and size, or FAILED with the reason."""
+    if active is None:
+        return "not recording"
+    m, s = divmod(active.duration_s, 60.0)
+    size = f"{active.mcap_bytes / 1e6:.1f} MB telemetry" + (
+        f" + {active.viser_bytes / 1e6:.1f} MB scene" if active.viser_bytes else ""
+    )
+    if active.state == "failed":
+        when = f"{active.id} · {int(m):02d}:{s:04.1f}"
+        return f"❌ **FAILED** {when} · {active.error} — *Stop recording* to keep what was written"
+    text = f"🔴 **REC** {active.id} · {int(m):02d}:{s:04.1f} · {size}"
+    return text + (f"  \n⚠️ {active.error}" if active.error else "")
+
+
 def _hole_name(anatomy: anat.Anatomy, point_m: tuple[float, float, float]) -> str:
     """The name of the screw hole centered nearest to ``point_m``."""
     holes = anatomy.holes()
@@ -207,9 +223,15 @@ class ClientPanel:
         except Exception as exc:  # noqa: BLE001 - e.g. the disk is full: tell, keep the GUI alive
             self.client.add_notification("Recording not saved", str(exc), auto_close_seconds=8.0, color="red")
             return
+        if info.state == "failed":
+            self.client.add_notification(
+                "Recording failed", f"{info.id}: {info.error}", auto_close_seconds=15.0, color="red"
+            )
+            return
         self.client.add_notification(
             "Recording saved",
-            f"{info.id}: {info.duration_s:.1f} s, {info.size_bytes / 1e6:.1f} MB — replay at /recordings/{info.id}",
+            f"{info.id}: {info.duration_s:.1f} s, {info.size_bytes / 1e6:.1f} MB — replay at /recordings/{info.id}"
+            + (f" ({info.error})" if info.error else ""),
             auto_close_seconds=8.0,
         )
 
@@ -254,12 +276,7 @@ class ClientPanel:
     def _update_record_controls(self, controls: tuple[Any, Any, Any]) -> None:
         record, stop, status = controls
         active = self.recordings.active
-        if active is not None:
-            m, s = divmod(active.duration_s, 60.0)
-            text = f"🔴 **REC** {active.id} · {int(m):02d}:{s:04.1f} · {active.mcap_bytes / 1e6:.1f} MB telemetry"
-        else:
-            text = "not recording"
-        self._set_if_changed("rec_status", status, "content", text)
+        self._set_if_changed("rec_status", status, "content", record_status(active))
         self._set_if_changed("rec_on", record, "disabled", active is not None)
         self._set_if_changed("rec_off", stop, "disabled", active is None)
 

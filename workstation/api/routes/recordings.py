@@ -1,12 +1,13 @@
 """Recording routes: start, list, get, stop a recording, and download its files.
 
 Downloads take the token as the header or as ``?token=`` (so a plain link works); CSV and the
-replay HTML are made from the MCAP on first request.
+replay HTML are made from the MCAP on first request. A disk that cannot take a recording's
+files (full, not writable) is a 507 ``insufficient_storage`` naming the file.
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Path, Query
 from fastapi.responses import FileResponse
@@ -15,8 +16,8 @@ from fastapi.security import HTTPAuthorizationCredentials
 from workstation.api.context import ApiContext
 from workstation.api.deps import API_PREFIX, Client, RecId, api_router, bearer
 from workstation.api.errors import ApiError, error_responses
-from workstation.api.schemas import RecordingOut
-from workstation.recording import RecordingBusyError, RecordingError, RecordingInfo
+from workstation.api.schemas import ErrorOut, RecordingOut
+from workstation.recording import RecordingBusyError, RecordingError, RecordingInfo, RecordingStorageError
 from workstation.recording import manager as rec_files
 
 _MEDIA = {
@@ -25,6 +26,16 @@ _MEDIA = {
     rec_files.VISER: "application/octet-stream",
     rec_files.HTML: "text/html",
 }
+
+
+#: The 507 answer of the routes that write files.
+_NO_STORAGE: dict[int | str, dict[str, Any]] = {
+    507: {"model": ErrorOut, "description": "the recordings disk cannot take the file (full or not writable)"}
+}
+
+
+def _storage(exc: RecordingStorageError) -> ApiError:
+    return ApiError(507, "insufficient_storage", str(exc))
 
 
 def rec_out(info: RecordingInfo) -> RecordingOut:
@@ -65,16 +76,17 @@ def router(ctx: ApiContext) -> APIRouter:
         response_model=RecordingOut,
         status_code=201,
         tags=["recordings"],
-        responses=error_responses(409, 422),
+        responses=error_responses(409, 422) | _NO_STORAGE,
     )
     def start_recording(cid: Client) -> RecordingOut:
-        """Start recording telemetry (MCAP) and the 3D scene (``.viser``); 409 while one runs."""
+        """Start recording telemetry (MCAP) and the 3D scene (``.viser``); 409 while one runs, 507
+        if the disk cannot take it."""
         try:
             return rec_out(recs.start(started_by=cid))
         except RecordingBusyError as exc:
             raise ApiError(409, "conflict", str(exc)) from None
-        except OSError as exc:  # the recordings folder is not writable, the disk is full, ...
-            raise ApiError(409, "conflict", f"cannot start a recording: {exc}") from None
+        except RecordingStorageError as exc:
+            raise _storage(exc) from None
 
     @r.get("/recordings", response_model=list[RecordingOut], tags=["recordings"])
     def list_recordings() -> list[RecordingOut]:
@@ -92,15 +104,18 @@ def router(ctx: ApiContext) -> APIRouter:
         "/recordings/{rec_id}/stop",
         response_model=RecordingOut,
         tags=["recordings"],
-        responses=error_responses(404, 422),
+        responses=error_responses(404, 422) | _NO_STORAGE,
     )
     def stop_recording(rec_id: RecId) -> RecordingOut:
-        """Stop a recording (writes the MCAP's summary and the ``.viser``); a finished one is returned as is."""
+        """Stop a recording (writes the MCAP's summary and the ``.viser``); a finished one is returned
+        as is. 507 if ``recording.json`` cannot be written (the recording is kept: stop it again)."""
         _rec(rec_id)
         try:
             return rec_out(recs.stop(rec_id))
         except KeyError:
             raise ApiError(404, "not_found", f"no recording with id {rec_id}", "path.rec_id") from None
+        except RecordingStorageError as exc:
+            raise _storage(exc) from None
 
     def _download_auth(
         credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
@@ -124,6 +139,7 @@ def router(ctx: ApiContext) -> APIRouter:
                 "content": {"application/octet-stream": {}, "text/csv": {}, "text/html": {}},
             },
             **error_responses(404, 409, 422),
+            **_NO_STORAGE,
         },
     )
     def download(
@@ -141,6 +157,8 @@ def router(ctx: ApiContext) -> APIRouter:
             raise ApiError(409, "conflict", str(exc)) from None
         except KeyError:
             raise ApiError(404, "not_found", f"recording {rec_id} has no {name}", "path.name") from None
+        except RecordingStorageError as exc:
+            raise _storage(exc) from None
         except (RecordingError, OSError) as exc:  # e.g. an unreadable MCAP: say so, never a 500
             raise ApiError(409, "conflict", f"recording {rec_id}: cannot make {name}: {exc}") from None
         return FileResponse(path, media_type=_MEDIA[name], filename=f"{rec_id}-{name}")
