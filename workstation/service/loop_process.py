@@ -45,7 +45,7 @@ from workstation.service.control_service import ControlService
 from workstation.service.docking import DEFAULT_INSERTION_M
 from workstation.service.errors import NotHolderError, ServiceError, checked_rate
 from workstation.service.port import ControlPort, request_names
-from workstation.service.snapshot_ring import RING_LEN, SnapshotRing, buffer_bytes
+from workstation.service.snapshot_ring import RING_LEN, SnapshotRing, shared_memory
 
 #: Requests the child serves: the contract's requests (``port.ControlRequests``).
 REQUESTS = request_names()
@@ -112,7 +112,7 @@ class ControlProcess:
         self.start_timeout_s = start_timeout_s
         self.call_timeout_s = call_timeout_s
         ctx = mp.get_context("spawn")
-        self._buf = ctx.RawArray("b", buffer_bytes(RING_LEN))
+        self._buf = shared_memory(ctx, RING_LEN)  # with a lock on CPUs the seqlock is not proven on
         self._ring = SnapshotRing(self._buf)
         self._ring.reset()
         self._ctx = ctx

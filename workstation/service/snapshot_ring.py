@@ -1,27 +1,32 @@
 """Snapshots across processes: a ring of fixed-size records in shared memory, plus the e-stop flag.
 
 The control process (the only writer) appends one record per period; readers in the workstation
-process copy records out without locks, never blocking the writer. The shared buffer (a
-``multiprocessing`` ``RawArray``, handed to the child at spawn)::
+process copy records out, never blocking the writer. The shared buffer (``RingMemory``: a
+``multiprocessing`` ``RawArray`` and, where needed, a lock, handed to the child at spawn)::
 
     header  int64[4]:  [0] count of records written   [1] e-stop request flag   [2..3] spare
     seqs    int64[N]:  seq of the record in each slot (−1 while it is being written)
     records N × RECORD (a numpy structured dtype built from ``Snapshot``'s fields)
 
-Record ``k`` (its ``Snapshot.seq``) lives in slot ``k mod N``. The writer marks the slot −1,
-writes it, stores ``k`` in ``seqs``, then raises ``count`` to ``k + 1``. A reader takes slot
-``k``'s seq, copies the record, and takes the seq again: the copy is good iff both equal ``k``
-(a seqlock per slot). This relies on stores becoming visible in program order (x86-64 TSO;
-numpy writes are plain stores); on weakly ordered CPUs the check would need fences.
+Record ``k`` lives in slot ``k mod N``. The writer marks the slot −1, writes it, stores ``k`` in
+``seqs``, then raises ``count`` to ``k + 1``; a reader takes the slot's seq, copies the record and
+takes the seq again: the copy is good iff both equal ``k`` (a seqlock per slot). That needs stores
+seen in program order and atomic aligned 8-byte stores: x86-64's memory model (TSO) gives both,
+and numpy's writes are plain stores (``LOCK_FREE_MACHINES``; stress-tested across processes).
+Elsewhere (ARM, POWER: weakly ordered) writer and readers take a lock around each record; the
+writer only ever tries it (a reader holding it makes the writer keep the record and publish it
+the next period), so it never waits.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
+import platform
 import types
 from collections.abc import Sequence
 from multiprocessing.sharedctypes import SynchronizedBase
-from typing import Any, Union, get_args, get_origin, get_type_hints
+from typing import Any, NamedTuple, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
 
@@ -29,6 +34,14 @@ from workstation.core import Snapshot
 
 #: Records kept (8 s at 500 Hz): a reader may fall this far behind before it loses records.
 RING_LEN = 4096
+#: ``platform.machine()`` names of the CPUs the lock-free seqlock is proven on (x86-64: TSO).
+LOCK_FREE_MACHINES = frozenset({"x86_64", "AMD64", "amd64"})
+#: Environment variable forcing the ring's mode: ``1`` the lock, ``0`` lock-free (tests).
+ENV_RING_LOCK = "WORKSTATION_RING_LOCK"
+#: Records a locked writer keeps while readers hold the lock (then the oldest go: a gap).
+_PENDING_MAX = 64
+#: Records a locked reader copies per lock hold (``columns_since``).
+_LOCKED_BATCH = 256
 
 _VEC_LEN = {"q": 7}  # other array fields are 3-vectors
 _STR_BYTES = {"message": 400, "fault": 400, "holder": 120}
@@ -66,6 +79,29 @@ def buffer_bytes(n: int = RING_LEN) -> int:
     return 8 * (_HEADER + n) + RECORD.itemsize * n
 
 
+def needs_lock(machine: str | None = None) -> bool:
+    """Whether the ring must use its lock on this CPU (``machine``: ``platform.machine()``);
+    ``$WORKSTATION_RING_LOCK`` (``1`` / ``0``) decides instead when set."""
+    forced = os.environ.get(ENV_RING_LOCK, "")
+    if forced in ("0", "1"):
+        return forced == "1"
+    return (machine if machine is not None else platform.machine()) not in LOCK_FREE_MACHINES
+
+
+class RingMemory(NamedTuple):
+    """The ring's shared memory: the buffer and, on CPUs that need it, the lock (None: lock-free)."""
+
+    buf: Any
+    lock: Any = None
+
+
+def shared_memory(ctx: Any, n: int = RING_LEN, locked: bool | None = None) -> RingMemory:
+    """A ring's memory made with the multiprocessing context ``ctx`` (to hand to a child at
+    spawn); ``locked`` None: ``needs_lock()``."""
+    lock = ctx.Lock() if (needs_lock() if locked is None else locked) else None
+    return RingMemory(ctx.RawArray("b", buffer_bytes(n)), lock)
+
+
 def _encode(text: str, size: int) -> bytes:
     raw = text.encode("utf-8")
     if len(raw) <= size:
@@ -77,12 +113,16 @@ class SnapshotRing:
     """Views over the shared buffer; ``write`` in the control process, the rest anywhere.
 
     Args:
-        buf: the shared buffer (a ``RawArray`` of at least ``buffer_bytes(n)`` bytes, or any
-            writable buffer in tests).
+        buf: a ``RingMemory``, or the shared buffer alone (a ``RawArray`` of at least
+            ``buffer_bytes(n)`` bytes, or any writable buffer in tests).
         n: slots.
+        lock: the lock writer and readers share (``multiprocessing`` or ``threading``), for
+            CPUs the seqlock is not proven on; None: lock-free (a ``RingMemory`` brings its own).
     """
 
-    def __init__(self, buf: Any, n: int = RING_LEN) -> None:
+    def __init__(self, buf: Any, n: int = RING_LEN, lock: Any = None) -> None:
+        if isinstance(buf, RingMemory):
+            buf, lock = buf.buf, buf.lock if lock is None else lock
         if isinstance(buf, SynchronizedBase):  # pragma: no cover - we hand out RawArrays
             buf = buf.get_obj()
         mem = memoryview(buf).cast("B")
@@ -93,6 +133,13 @@ class SnapshotRing:
         self._seqs = np.frombuffer(mem, dtype=np.int64, count=n, offset=8 * _HEADER)
         self._records = np.frombuffer(mem, dtype=RECORD, count=n, offset=8 * (_HEADER + n))
         self._cache: tuple[int, Snapshot] | None = None
+        self._lock = lock
+        self._pending: list[Snapshot] = []
+
+    @property
+    def locked(self) -> bool:
+        """True if writer and readers take the lock (else the lock-free seqlock)."""
+        return self._lock is not None
 
     def reset(self) -> None:
         """Empty the ring (before the writer starts)."""
@@ -101,7 +148,24 @@ class SnapshotRing:
 
     # ------------------------------------------------------------ writer (control process) -------
     def write(self, snap: Snapshot) -> None:
-        """Append ``snap`` as record ``snap.seq`` (must be ``count``)."""
+        """Append ``snap`` as record ``snap.seq`` (must be ``count``). With the lock: only if it
+        is free now, else it is kept and published, in order, with the next record."""
+        lock = self._lock
+        if lock is None:
+            self._store(snap)
+            return
+        self._pending.append(snap)
+        if not lock.acquire(False):
+            del self._pending[:-_PENDING_MAX]
+            return
+        try:
+            for s in self._pending:
+                self._store(s)
+        finally:
+            lock.release()
+        self._pending.clear()
+
+    def _store(self, snap: Snapshot) -> None:
         k = snap.seq
         i = k % self.n
         self._seqs[i] = -1
@@ -135,6 +199,13 @@ class SnapshotRing:
 
     def _read(self, k: int) -> Snapshot | None:
         i = k % self.n
+        lock = self._lock
+        if lock is not None:
+            with lock:
+                if self._seqs[i] != k:
+                    return None
+                rec = self._records[i].copy()
+            return _decode(rec)
         if self._seqs[i] != k:
             return None
         rec = self._records[i].copy()
@@ -174,8 +245,17 @@ class SnapshotRing:
         c = self.count
         ks = np.arange(max(seq + 1, c - self.n + 1), c, dtype=np.int64)
         idx = ks % self.n
-        recs = self._records[idx]  # a copy (fancy indexing)
-        ok = self._seqs[idx] == ks  # each slot's seq after the copy: unchanged means intact
+        if self._lock is not None:
+            parts = []
+            for j in range(0, len(idx), _LOCKED_BATCH):
+                sl = idx[j : j + _LOCKED_BATCH]
+                with self._lock:
+                    parts.append((self._records[sl], self._seqs[sl] == ks[j : j + _LOCKED_BATCH]))
+            recs = np.concatenate([r for r, _ in parts]) if parts else self._records[idx]
+            ok = np.concatenate([o for _, o in parts]) if parts else np.zeros(0, dtype=bool)
+        else:
+            recs = self._records[idx]  # a copy (fancy indexing)
+            ok = self._seqs[idx] == ks  # each slot's seq after the copy: unchanged means intact
         out = {name: np.array(recs[name][ok]) for name in names}
         out["seq"] = ks[ok]
         return out
