@@ -155,7 +155,7 @@ def _host(args: argparse.Namespace) -> int:
         rate_hz=args.rate,
         api_port=free(),
         token=token,
-        idle_poll=resolve_idle_poll(args.idle_poll),
+        idle_poll=resolve_idle_poll(args.idle_poll, args.rate),
         server_rt_priority=None if args.no_rt else SERVER_RT_PRIORITY,
     )
     svc = ws.service

@@ -24,11 +24,13 @@ Measured:
 
 The workstation runs in its own process so that Playwright's driver traffic does not share its
 GIL; its control loop runs in a process of its own (``ControlProcess``, SCHED_FIFO if allowed).
-The browsers run on every CPU but the loop's, as the README asks of a browser on the
-workstation's machine (``--browsers-anywhere`` lets them onto it: on a VM's host that costs the
-loop several times the missed periods). The floors: a trivial loop alone, with the idle poller,
-and with the poller while every other CPU spins; and the host's steal time for each
-(``host_steal``).
+Where the loop is pinned (``--loop-cpu``, or the idle poller) the browsers run on every CPU but
+the loop's, as the README asks of a browser on the workstation's machine
+(``--browsers-anywhere`` lets them onto it). Each GUI step (page load, *Take control*, enable)
+is timed: one that does not complete within ``--step-timeout`` is a STALLED row of the report
+and the window is measured without a drag. The floors: a trivial loop alone, with the idle
+poller, and with the poller while every other CPU spins; and the host's steal time for each
+(``host_steal``); ``--floors 125,250,500`` prints only those, per rate, without and with the poller.
 Run: ``python benchmarks/loop_jitter.py [--seconds 60] [--rate 500] [--clients 2]``.
 """
 
@@ -50,8 +52,8 @@ from typing import Any
 import numpy as np
 
 from tests.support import chromium
-from tests.support.browser import click_button, open_viser_page
-from workstation.core import IDLE_POLL_CHOICES, default_loop_cpu, other_cpus, resolve_idle_poll
+from tests.support.browser import open_viser_page
+from workstation.core import IDLE_POLL_CHOICES, default_loop_cpu, other_cpus, resolve_idle_poll, running_in_vm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import host_steal  # noqa: E402  (benchmarks/host_steal.py)
@@ -279,6 +281,36 @@ def _trivial_loop(args: argparse.Namespace) -> None:
     Path(args.out).write_text(json.dumps(periods))
 
 
+def floors_table(args: argparse.Namespace, rates: list[float]) -> None:
+    """Where the idle poller starts to pay: the trivial loop's period figures at each rate, as
+    ``serve`` would run it without the poller (not pinned) and with it (pinned, poller beside)."""
+    secs = args.machine_baseline if args.machine_baseline > 0 else 5.0
+    busy = ", the other CPUs spinning" if args.spin_others else ""
+    print(
+        f"floors: trivial SCHED_FIFO loop (~150 µs of work a period), {secs:g} s each{busy} "
+        f"(Python {platform.python_version()}, {os.cpu_count()} CPUs, VM: {running_in_vm()})"
+    )
+    print(
+        f"{'rate Hz':>7} {'idle-poll':>9} {'periods':>8} {'|err| med ms':>12} {'p99 ms':>8} {'max ms':>8} "
+        f"{'missed %':>9} {'(n)':>5}  host steal"
+    )
+    for rate in rates:
+        for poll in (False, True):
+            a = argparse.Namespace(**{**vars(args), "rate": rate, "machine_baseline": secs, "idle_poll": poll})
+            st = _machine_baseline(a, poll, spin_others=args.spin_others)
+            print(
+                f"{rate:>7g} {'on' if poll else 'off':>9} {st['n']:>8} {st['median']:>12.3f} {st['p99']:>8.3f} "
+                f"{st['max']:>8.2f} {st['missed']:>9.3f} {st['n_missed']:>5}  {st['steal']}"
+            )
+
+
+def _pinned_cpu(args: argparse.Namespace) -> int | None:
+    """The CPU the control process is pinned to, as ``serve`` pins it (None: not pinned)."""
+    if args.loop_cpu is not None:
+        return int(args.loop_cpu)
+    return default_loop_cpu() if args.idle_poll else None
+
+
 def _cpu_flags(args: argparse.Namespace, idle_poll: bool | None = None) -> list[str]:
     flags = [] if args.loop_cpu is None else ["--loop-cpu", str(args.loop_cpu)]
     poll = args.idle_poll if idle_poll is None else idle_poll
@@ -345,9 +377,13 @@ class _Child:
         self.proc.wait(20)
 
 
-def _open_client(pw: Any, url: str, profile: str) -> tuple[Any, Any]:
+def _open_client(pw: Any, url: str, profile: str, timeout_ms: float) -> tuple[Any, Any]:
     ctx = chromium.launch(pw, profile)
-    return ctx, open_viser_page(ctx, url, timeout_ms=30_000, init_scripts=(_COUNT_BATCHES,))
+    try:
+        return ctx, open_viser_page(ctx, url, timeout_ms=timeout_ms, init_scripts=(_COUNT_BATCHES,))
+    except BaseException:
+        ctx.close()
+        raise
 
 
 def _ws_worker(page: Any) -> Any:
@@ -368,28 +404,49 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
         pages: list[Any] = []
         ctxs: list[Any] = []
         wall: dict[str, float] = {}
+        steps = _Steps()
+        holder_ok = False
         if not args.browsers_anywhere:  # Playwright's driver and the browsers inherit this affinity
-            loop_cpu = args.loop_cpu if args.loop_cpu is not None else default_loop_cpu()
+            loop_cpu = _pinned_cpu(args)
+            assert loop_cpu is not None
             os.sched_setaffinity(0, set(other_cpus(loop_cpu)) or {loop_cpu})
         try:
             with sync_playwright() as pw:
                 time.sleep(args.baseline)
                 child.mark("idle_end")
                 child.mark("connect_start")
+                timeout_ms = args.step_timeout * 1e3
                 for i in range(args.clients):
-                    ctx, page = _open_client(pw, url, str(Path(tmp) / f"profile-{i}"))
-                    ctxs.append(ctx)
-                    pages.append(page)
+                    opened = steps.run(
+                        f"open the page (client {i})",
+                        lambda i=i: _open_client(pw, url, str(Path(tmp) / f"profile-{i}"), timeout_ms),
+                    )
+                    if opened is not None:
+                        ctxs.append(opened[0])
+                        pages.append(opened[1])
                 if pages:
                     a = pages[0]
-                    click_button(a, "Take control")
-                    if not args.no_scene_thread:  # (the scene thread refreshes the status and readout)
-                        a.get_by_text(re.compile(r"you \(client \d+\)")).first.wait_for(timeout=10_000)
-                    else:
+                    held = steps.run(
+                        "click Take control",
+                        lambda: a.get_by_role("button", name="Take control", exact=True).click(timeout=timeout_ms),
+                    )
+                    if held is not None and not args.no_scene_thread:  # the scene thread shows the holder
+                        held = steps.run(
+                            "  … the page shows you as holder",
+                            lambda: a.get_by_text(re.compile(r"you \(client \d+\)")).first.wait_for(timeout=timeout_ms),
+                        )
+                    elif held is not None:
                         time.sleep(2.0)
-                    a.get_by_role("checkbox").first.check()
-                    if not args.no_scene_thread:
-                        a.get_by_role("cell", name="idle", exact=True).wait_for(timeout=10_000)
+                    if held is not None:
+                        held = steps.run(
+                            "tick Enable motion", lambda: a.get_by_role("checkbox").first.check(timeout=timeout_ms)
+                        )
+                    if held is not None and not args.no_scene_thread:
+                        held = steps.run(
+                            "  … the page shows mode idle",
+                            lambda: a.get_by_role("cell", name="idle", exact=True).wait_for(timeout=timeout_ms),
+                        )
+                    holder_ok = held is not None
                 time.sleep(args.settle)
                 child.mark("connect_end")
                 tip = np.asarray(child.info["tip"])
@@ -402,7 +459,7 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
                 child.mark("measure_start")
                 wall["measure_start"] = time.time() * 1e3
                 dragger: Any = None
-                if pages:
+                if pages and holder_ok:  # a stalled page: the window is measured without a drag
                     dragger = pages[0] if args.drag_from == "page" else _ws_worker(pages[0])
                     dragger.evaluate(
                         _START_DRAG, [tip.tolist(), u.tolist(), v.tolist(), args.radius_m, args.circle_s, args.drag_hz]
@@ -411,22 +468,51 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
                 with host_steal.StealMeter() as steal:
                     while time.monotonic() < t_end:
                         wait_s = min(1.0, t_end - time.monotonic())
-                        if pages:
+                        if pages and holder_ok:
                             pages[0].wait_for_timeout(wait_s * 1e3)
                         else:
                             time.sleep(max(0.0, wait_s))
                 child.mark("measure_end")
                 wall["measure_end"] = time.time() * 1e3
                 sends = dragger.evaluate(_STOP_DRAG) if dragger is not None else []
-                batches = [p.evaluate("() => window.__batches") for p in pages]
-                types = [p.evaluate("() => window.__types") for p in pages]
+                batches = [steps.quietly(lambda p=p: p.evaluate("() => window.__batches"), []) for p in pages]
+                types = [steps.quietly(lambda p=p: p.evaluate("() => window.__types"), {}) for p in pages]
                 for ctx in ctxs:
-                    ctx.close()
+                    steps.quietly(ctx.close, None)
         finally:
             child.finish()
         data = json.loads(out.read_text())
-    data.update(sends=sends, batches=batches, types=types, wall=wall, steal=steal.summary())
+    data.update(sends=sends, batches=batches, types=types, wall=wall, steal=steal.summary(), steps=steps.rows)
     return data
+
+
+class _Steps:
+    """The GUI steps of the run, timed; a step that does not complete within its timeout (a
+    stalled page) is a row of the report, not a traceback, and the steps after it are skipped."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[str, float, str]] = []  # step, seconds, "ok" / what went wrong
+
+    def run(self, name: str, fn: Any) -> Any:
+        """``fn()``'s result (``True`` for None), or None if it failed or timed out."""
+        t0 = time.monotonic()
+        try:
+            out = fn()
+        except Exception as exc:  # noqa: BLE001 - Playwright's TimeoutError and Error: a figure
+            dt = time.monotonic() - t0
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            what = "STALLED" if "timeout" in type(exc).__name__.lower() or "Timeout" in first else "FAILED"
+            self.rows.append((name, dt, f"{what}: {first[:90]}"))
+            return None
+        self.rows.append((name, time.monotonic() - t0, "ok"))
+        return True if out is None else out
+
+    @staticmethod
+    def quietly(fn: Any, default: Any) -> Any:
+        try:
+            return fn()
+        except Exception:  # noqa: BLE001 - a page that stalled may not answer any more
+            return default
 
 
 # ------------------------------------------------------------------ figures ----------------------
@@ -550,16 +636,29 @@ def _q(a: np.ndarray, p: float) -> str:
     return f"{np.percentile(a, p):8.2f}" if len(a) else "     n/a"
 
 
+def report_steps(rows: list[tuple[str, float, str]]) -> None:
+    """The GUI steps: how long each took, and which stalled (a figure, not a traceback)."""
+    print(f"\n{'GUI step (Chromium, the first client)':<38} {'s':>6}  result")
+    for name, dt, result in rows:
+        print(f"{name:<38} {dt:>6.1f}  {result}")
+    stalled = [name for name, _, result in rows if result != "ok"]
+    if stalled:
+        names = ", ".join(s.strip() for s in stalled)
+        print(f"the page did not complete: {names}; the window below ran without a drag")
+
+
 def report(r: dict[str, Any], args: argparse.Namespace) -> None:
     extra = ", scene thread OFF" if args.no_scene_thread else ""
     print(
         f"\nloop jitter: {args.rate:g} Hz loop (T = {1e3 / args.rate:.3f} ms) in its own process "
         f"({r['scheduling']}), scene {args.scene_hz:g} Hz (workstation {r['priority']}), "
-        f"{args.clients} Chromium client(s) {'on any CPU' if args.browsers_anywhere else 'off the loop CPU'}, "
+        f"{args.clients} Chromium client(s) {'on any CPU' if args.browsers_anywhere else 'off the loop CPU'}"
+        f"{'' if _pinned_cpu(args) is not None else ' (the loop is not pinned)'}, "
         f"drag {args.drag_hz:g} Hz for {args.seconds:g} s "
         f"(Python {platform.python_version()}, {os.cpu_count()} CPUs{extra}); "
         f"periods not drained from the ring: {r['lost_records']}"
     )
+    report_steps(r.get("steps", []))
     print(
         f"\n{'phase':<38} {'s':>5} {'periods':>8} {'|err| med ms':>12} {'p99 ms':>8} {'max ms':>8} "
         f"{'max T ms':>9} {'missed %':>9} {'(n)':>6}"
@@ -669,8 +768,27 @@ def main() -> None:
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--trivial", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", type=str, default="", help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--step-timeout",
+        type=float,
+        default=30.0,
+        help="how long a GUI step (page load, a click) may take before it counts as stalled [s]",
+    )
+    ap.add_argument(
+        "--floors",
+        default="",
+        metavar="RATES",
+        help="only the trivial loop's floors at these rates [Hz] (e.g. 125,250,500), without and with the idle "
+        "poller, --machine-baseline s each (--spin-others: the other CPUs kept busy meanwhile); then exit",
+    )
+    ap.add_argument("--spin-others", action="store_true", help="with --floors: keep every other CPU busy")
     args = ap.parse_args()
-    args.idle_poll = resolve_idle_poll(args.idle_poll)  # the same choice as ``serve``
+    if args.floors:
+        floors_table(args, [float(r) for r in args.floors.split(",")])
+        return
+    args.idle_poll = resolve_idle_poll(args.idle_poll, args.rate)  # the same choice as ``serve``
+    if _pinned_cpu(args) is None:  # a loop not pinned has no CPU of its own to keep the browsers off
+        args.browsers_anywhere = True
     if args.child:
         _child(args)
         return
@@ -700,6 +818,7 @@ def main() -> None:
     if args.json:
         Path(args.json).write_text(json.dumps(data))
     r = analyse(data, args.rate)
+    r["steps"] = data["steps"]
     r["loop"]["drag window (all clients connected)"]["steal"] = data["steal"]
     r["loop"] = floors | r["loop"]
     report(r, args)

@@ -111,7 +111,7 @@ def main() -> int:
     )
     ap.add_argument("--save", default="", help="also write the peer's dump and the client's send times here (JSON)")
     args = ap.parse_args()
-    args.idle_poll = resolve_idle_poll(args.idle_poll)
+    args.idle_poll = resolve_idle_poll(args.idle_poll, args.rate)
     period = 1.0 / args.rate
     n = int(round(args.seconds * args.rate))
     host = free_loopback()

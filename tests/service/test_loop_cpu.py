@@ -16,6 +16,7 @@ import pytest
 from tests.service.pollers import pollers
 from workstation.core.anatomy import DEFAULT_ANATOMY
 from workstation.core.realtime import (
+    IDLE_POLL_AUTO_HZ,
     IdlePoller,
     available_cpus,
     check_cpu,
@@ -135,11 +136,24 @@ def test_running_in_vm_reads_the_hypervisor_flag(tmp_path: Path) -> None:
     assert running_in_vm(str(metal), str(tmp_path / "xen")) is True
 
 
-def test_resolve_idle_poll() -> None:
-    assert resolve_idle_poll("on") is True and resolve_idle_poll("off") is False
-    assert resolve_idle_poll("auto") is running_in_vm()
+def test_auto_polls_only_inside_a_vm_and_at_rates_that_need_it() -> None:
+    assert resolve_idle_poll("auto", 125.0, in_vm=True) is False  # plain serve: never a CPU kept busy
+    assert resolve_idle_poll("auto", IDLE_POLL_AUTO_HZ - 1.0, in_vm=True) is False
+    assert resolve_idle_poll("auto", IDLE_POLL_AUTO_HZ, in_vm=True) is True
+    assert resolve_idle_poll("auto", 500.0, in_vm=True) is True
+    assert resolve_idle_poll("auto", 500.0, in_vm=False) is False  # bare metal wakes in microseconds
+    assert resolve_idle_poll("auto", 500.0) is running_in_vm()
+    for rate in (125.0, 500.0):
+        assert resolve_idle_poll("on", rate) is True and resolve_idle_poll("off", rate) is False
     with pytest.raises(ValueError, match="auto, on or off"):
-        resolve_idle_poll("yes")
+        resolve_idle_poll("yes", 125.0)
+
+
+def test_the_ready_line_says_what_the_poller_costs() -> None:
+    from workstation.app.serve import idle_poll_cost
+
+    assert idle_poll_cost(False, None) == ""
+    assert "keeps CPU 1 100 % busy" in idle_poll_cost(True, 1) and "--idle-poll off" in idle_poll_cost(True, 1)
 
 
 def _affinity_of_a_new_thread() -> set[int]:

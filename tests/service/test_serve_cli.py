@@ -14,7 +14,6 @@ from pathlib import Path
 from tests.service.pollers import pollers
 from tests.support.net import free_port
 from workstation.app.cli import build_parser
-from workstation.core.realtime import running_in_vm
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -30,6 +29,20 @@ def test_serve_defaults_and_options() -> None:
     assert (a.idle_poll, a.loop_cpu) == ("auto", None)
     a = build_parser().parse_args(["serve", "--idle-poll", "off", "--loop-cpu", "0"])
     assert (a.idle_poll, a.loop_cpu) == ("off", 0)
+
+
+def _children(pid: int) -> list[int]:
+    """The pids whose parent is ``pid``."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    if int(f.read().split(") ")[-1].split()[1]) == pid:
+                        out.append(int(entry))
+            except (OSError, IndexError, ValueError):
+                continue
+    return out
 
 
 def test_serve_refuses_a_cpu_it_cannot_use() -> None:
@@ -68,13 +81,11 @@ def test_serve_prints_the_url_and_exits_cleanly_on_sigint(tmp_path: Path) -> Non
             if "REST API:" in line:
                 break
         text = "".join(lines)
-        # inside a VM (this CI's machines) the loop's CPU is kept awake by default; said so
-        assert ("idle-poll (a VM: --idle-poll off" in text) == running_in_vm(), text
+        # plain serve (125 Hz) never keeps a CPU busy with the idle poller, not even in a VM
+        assert "idle poller" not in text and "idle-poll" not in text, text
         assert "scene and API SCHED_RR 1" in text or "SCHED_RR refused" in text, text
-        cpus = sorted(os.sched_getaffinity(0))
-        if running_in_vm() and len(cpus) > 1:  # the loop took the last CPU: a local browser is told the others
-            assert f"a browser on this machine: taskset -c {','.join(map(str, cpus[:-1]))} chromium" in text, text
-        assert len(pollers()) == (1 if running_in_vm() else 0)
+        kids = _children(proc.pid)  # the control process (and a poller, were there one)
+        assert kids and all(pollers(k) == [] for k in kids) and "taskset" not in text  # nothing pinned
         assert f"open http://127.0.0.1:{port}" in text and f"http://127.0.0.1:{api_port}/api/v1" in text
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5) as resp:
             assert resp.status == 200 and b"<html" in resp.read().lower()  # viser's page is served
@@ -96,6 +107,6 @@ def test_serve_prints_the_url_and_exits_cleanly_on_sigint(tmp_path: Path) -> Non
     assert proc.returncode == 0, out
     assert "stopped." in out and "Traceback" not in out
     deadline = time.monotonic() + 5
-    while pollers() and time.monotonic() < deadline:
+    while any(os.path.exists(f"/proc/{k}") for k in kids) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert pollers() == []  # the poller went with the control process
+    assert not any(os.path.exists(f"/proc/{k}") for k in kids)  # the control process went with it

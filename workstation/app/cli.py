@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from workstation.core import IDLE_POLL_CHOICES
+from workstation.core import IDLE_POLL_AUTO_HZ, IDLE_POLL_CHOICES
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=IDLE_POLL_CHOICES,
         default="auto",
         help="keep the loop's CPU from idling: virtual machines wake an idle CPU milliseconds late for the "
-        "loop's timer; costs that CPU's idle time (default auto: on inside a VM)",
+        "loop's timer; keeps that CPU 100 %% busy (default auto: on inside a VM at --rate "
+        f"{IDLE_POLL_AUTO_HZ:g} Hz or more, off at the default 125 Hz)",
     )
     sim = sub.add_parser("simulate", help="run a scenario headless against the simulated plant snake")
     sim.add_argument(

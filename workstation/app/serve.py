@@ -149,6 +149,13 @@ def start_workstation(
     return ws
 
 
+def idle_poll_cost(poll: bool, loop_cpu: int | None) -> str:
+    """The ready line's word on the idle poller: what it costs when it runs (nothing otherwise)."""
+    if not poll:
+        return ""
+    return f" (the idle poller keeps CPU {loop_cpu} 100 % busy: one CPU's time and power; --idle-poll off lets it idle)"
+
+
 def _keep_off_hint(loop_cpu: int | None) -> str:
     """The ready line's advice for a browser on this machine: the CPUs other than the loop's."""
     others = other_cpus(loop_cpu) if loop_cpu is not None else []
@@ -174,7 +181,7 @@ def main_serve(
 
     t0 = time.perf_counter()
     try:
-        poll = resolve_idle_poll(idle_poll)
+        poll = resolve_idle_poll(idle_poll, rate_hz)
     except ValueError as exc:
         print(f"error: --idle-poll: {exc}", file=sys.stderr)
         return 2
@@ -229,7 +236,7 @@ def main_serve(
         f"SDM workstation ready in {time.perf_counter() - t0:.1f} s: open http://{host}:{ws.port} "
         f"({'HARDWARE: ' + hardware.arm.host if hardware else 'simulated robot'}; "
         f"control loop {rate_hz:g} Hz in its own process, {ws.service.scheduling}"
-        f"{' (a VM: --idle-poll off to let that CPU idle)' if poll and idle_poll == 'auto' else ''}"
+        f"{idle_poll_cost(poll, ws.service.loop_cpu)}"
         f"{_keep_off_hint(ws.service.loop_cpu)}; "
         f"scene and API {ws.server_scheduling}, {priority}; "
         "Ctrl-C to quit)",

@@ -11,6 +11,7 @@ _EXPORTS = {
     "DEFAULT_ANATOMY": "anatomy",
     "FRAME_COLUMNS": "state",
     "FloatArray": "types",
+    "IDLE_POLL_AUTO_HZ": "realtime",
     "IDLE_POLL_CHOICES": "realtime",
     "IdlePoller": "realtime",
     "LesionPath": "anatomy",
@@ -41,6 +42,7 @@ __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
 if TYPE_CHECKING:
     from workstation.core.anatomy import DEFAULT_ANATOMY, Anatomy, LesionPath, ScrewHole, ray_hit_lesion
     from workstation.core.realtime import (
+        IDLE_POLL_AUTO_HZ,
         IDLE_POLL_CHOICES,
         IdlePoller,
         available_cpus,

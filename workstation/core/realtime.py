@@ -4,7 +4,8 @@
 - ``scheduled``: a block whose calling thread, and the threads it starts, run at a policy;
 - ``pin_to_cpu``, ``threads_off_cpu``, ``other_cpus``: CPU affinity;
 - ``IdlePoller``: a SCHED_IDLE process that keeps the loop's CPU from idling, because an idle
-  vCPU in a VM wakes late for the loop's timer (``running_in_vm``, ``resolve_idle_poll``).
+  vCPU in a VM wakes late for the loop's timer; it keeps that CPU 100 % busy, so ``auto`` turns
+  it on only in a VM and at rates that need it (``resolve_idle_poll``, ``IDLE_POLL_AUTO_HZ``).
 
 Linux scheduling policy and affinity are per thread and inherited by the threads a thread
 starts. Why the poller and the placement: ``docs/scheduling.md``.
@@ -85,6 +86,9 @@ def scheduled(policy: int, priority: int | None, report: list[str] | None = None
 
 #: The choices of ``--idle-poll`` (serve and the benchmarks); see ``resolve_idle_poll``.
 IDLE_POLL_CHOICES = ("auto", "on", "off")
+#: Lowest loop rate [Hz] at which ``auto`` starts the poller inside a VM: below it a late vCPU
+#: wake-up (3–6 ms) fits in the period's slack (8 ms at 125 Hz), above it it is a missed period.
+IDLE_POLL_AUTO_HZ = 250.0
 
 
 def other_cpus(cpu: int | None) -> list[int]:
@@ -122,15 +126,16 @@ def running_in_vm(cpuinfo: str = "/proc/cpuinfo", hypervisor: str = "/sys/hyperv
     return os.path.exists(hypervisor)
 
 
-def resolve_idle_poll(choice: str) -> bool:
-    """``on`` / ``off`` / ``auto`` (on inside a VM; ``IDLE_POLL_CHOICES``) → whether to poll;
-    ``ValueError`` otherwise."""
+def resolve_idle_poll(choice: str, rate_hz: float, in_vm: bool | None = None) -> bool:
+    """``on`` / ``off`` / ``auto`` (``IDLE_POLL_CHOICES``) → whether to poll for a loop at
+    ``rate_hz``; ``auto``: inside a VM (``in_vm``, default ``running_in_vm()``) and at
+    ``IDLE_POLL_AUTO_HZ`` or more. ``ValueError`` otherwise."""
     if choice == "on":
         return True
     if choice == "off":
         return False
     if choice == "auto":
-        return running_in_vm()
+        return rate_hz >= IDLE_POLL_AUTO_HZ and (running_in_vm() if in_vm is None else in_vm)
     raise ValueError(f"idle poll must be auto, on or off, not {choice!r}")
 
 
