@@ -133,3 +133,36 @@ def test_the_size_cap_ends_the_scene_part_with_a_message(server: Any, tmp_path: 
     assert rec.spool_bytes == at_cap  # nothing more is written
     rec.stop()
     assert len(read_viser(tmp_path / "scene.viser")["messages"]) > 5
+
+
+def test_a_scene_that_could_not_be_written_is_kept_and_made_at_the_next_start(server: Any, tmp_path: Path) -> None:
+    from typing import cast
+
+    from workstation.recording.manager import RecordingManager
+    from workstation.recording.telemetry import SnapshotSource
+    from workstation.service.control_service import ControlService
+
+    svc = ControlService(rate_hz=500.0)
+    svc.start()
+    try:
+        m = RecordingManager(svc, tmp_path, scene_server=server, min_free_bytes=0)
+        rid = m.start("test").id
+        frame = server.scene.add_frame("/f")
+        for k in range(20):
+            frame.position = (k * 0.001, 0.0, 0.0)
+            time.sleep(0.03)
+        (tmp_path / rid / "scene.viser").mkdir()  # in the way: the rename of scene.viser.part fails
+        info = m.stop(rid)
+    finally:
+        svc.stop()
+    assert info.state == "done" and "scene: cannot write scene.viser" in info.error and "kept in" in info.error
+    assert (tmp_path / rid / "scene.viser.spool").exists() and "scene.viser" not in info.files
+    (tmp_path / rid / "scene.viser").rmdir()
+
+    later = RecordingManager(cast(SnapshotSource, None), tmp_path, recover=False)
+    assert later.recover() == [rid]
+    after = later.get(rid)
+    assert after is not None and after.state == "done" and after.error == "", after
+    assert "scene.viser" in after.files and after.viser_bytes > 0
+    assert len(read_viser(tmp_path / rid / "scene.viser")["messages"]) >= 20
+    assert not (tmp_path / rid / "scene.viser.spool").exists()

@@ -442,7 +442,7 @@ class SceneRecorder:
             self.size_bytes = finish_spool(sp.path, self.path, None if sp.error else sp.stats)
         except (OSError, SceneRecordingError, zstandard.ZstdError) as exc:
             raise SceneRecordingError(
-                f"cannot write {self.path.name} ({type(exc).__name__}: {exc}); its data is kept in "
+                f"cannot write {self.path.name} ({type(exc).__name__}: {exc}), its data kept in "
                 f"{sp.path.name} and made into {self.path.name} when the workstation next starts"
             ) from None
         return self.size_bytes
