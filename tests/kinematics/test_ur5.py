@@ -132,6 +132,56 @@ def test_fk_all_accepts_lists() -> None:
     np.testing.assert_array_equal(fk_all([0.0] * 6), fk_all(np.zeros(6)))
 
 
+def test_flange_poses_match_fk_flange() -> None:
+    qs = _random_qs(300, 11)
+    R, p = ur5.flange_poses(qs)
+    for i, q in enumerate(qs):
+        T = fk_flange(q)
+        np.testing.assert_allclose(R[i], T[:3, :3], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(p[i], T[:3, 3], rtol=0, atol=1e-14)
+
+
+# --------------------------------------------------------------------------- closed-form IK
+
+
+def _wrapped(d: np.ndarray) -> np.ndarray:
+    return np.array([math.remainder(float(x), TWO_PI) for x in d])
+
+
+@settings(max_examples=300, deadline=None)
+@given(q=arrays(np.float64, (6,), elements=st.floats(-math.pi, math.pi, allow_nan=False)))
+def test_inverse_finds_the_configuration_and_only_true_solutions(q: np.ndarray) -> None:
+    # Away from the wrist and elbow singularities, where the branches are isolated.
+    if abs(math.sin(q[4])) < 0.05 or abs(math.sin(q[2])) < 0.05:
+        return
+    T = fk_flange(q)
+    sols = ur5.inverse(T)
+    assert 1 <= len(sols) <= 8
+    for s in sols:
+        assert np.all(np.abs(s.q) <= math.pi)
+        np.testing.assert_allclose(fk_flange(s.q), T, rtol=0, atol=1e-9)
+    assert min(np.abs(_wrapped(s.q - q)).max() for s in sols) < 1e-7
+    # The branches differ: each sign triple once.
+    assert len({(s.shoulder, s.wrist, s.elbow) for s in sols}) == len(sols)
+
+
+def test_inverse_of_a_typical_pose_has_eight_branches() -> None:
+    q = np.array([0.37, -1.74, -1.33, -1.89, 1.67, 0.3])
+    sols = ur5.inverse(fk_flange(q))
+    assert len(sols) == 8
+    assert {(s.shoulder, s.wrist, s.elbow) for s in sols} == {
+        (a, b, c) for a in (1, -1) for b in (1, -1) for c in (1, -1)
+    }
+
+
+def test_inverse_out_of_reach_is_empty() -> None:
+    T = np.eye(4)
+    T[:3, 3] = (1.5, 0.0, 0.1)  # beyond the 0.85 m reach
+    assert ur5.inverse(T) == []
+    T[:3, 3] = (0.0, 0.05, 0.3)  # inside the shoulder's d4 cylinder: no θ1
+    assert ur5.inverse(T) == []
+
+
 # --------------------------------------------------------------------------- URDF vs DH
 
 

@@ -124,6 +124,36 @@ class ArmKinematics(NamedTuple):
         return np.vstack([self.point_jacobian(p_world), self.z.T])
 
 
+def flange_poses(q: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``(R_world_flange, p_world_flange)`` of many configurations at once (the chain of ``fk_scalar``,
+    vectorized over the first axis).
+
+    Args:
+        q: joint angles [rad]. Shape (N, 6).
+    Returns:
+        Shapes (N, 3, 3) and (N, 3) [m].
+    """
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] < 6:
+        raise ValueError(f"q must have shape (N, 6), got {q.shape}")
+    N = q.shape[0]
+    R = np.broadcast_to(np.eye(3), (N, 3, 3)).copy()
+    p = np.zeros((N, 3))
+    for i in range(6):
+        ct, st = np.cos(q[:, i]), np.sin(q[:, i])
+        ca, sa, d, a = _CA[i], _SA[i], D_M[i], A_M[i]
+        # The link's rotation columns x = (ct, st, 0), y = (−st ca, ct ca, sa), z = (st sa, −ct sa, ca)
+        # and its translation (a ct, a st, d), all in frame i.
+        t = np.stack((a * ct, a * st, np.full(N, d)), axis=1)
+        p = p + np.einsum("nij,nj->ni", R, t)
+        L = np.empty((N, 3, 3))
+        L[:, 0, 0], L[:, 1, 0], L[:, 2, 0] = ct, st, 0.0
+        L[:, 0, 1], L[:, 1, 1], L[:, 2, 1] = -st * ca, ct * ca, sa
+        L[:, 0, 2], L[:, 1, 2], L[:, 2, 2] = st * sa, -ct * sa, ca
+        R = R @ L
+    return R, p
+
+
 def axes_and_flange(q: FloatArray) -> ArmKinematics:
     """Forward kinematics in the form the Jacobians need (scalar fast path).
 
@@ -183,3 +213,95 @@ def fk_scalar(q: FloatArray) -> tuple[list[float], list[float], tuple[float, ...
         n22 = r20 * zx + r21 * zy + r22 * zz
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = n00, n01, n02, n10, n11, n12, n20, n21, n22
     return zs, os_, (r00, r01, r02, r10, r11, r12, r20, r21, r22), (px, py, pz)
+
+
+def _link(i: int, theta: float) -> FloatArray:
+    return dh_transform(theta, D_M[i], A_M[i], ALPHA_RAD[i])
+
+
+def _inv(T: FloatArray) -> FloatArray:
+    """Inverse of a rigid transform. Shape (4, 4)."""
+    out = np.eye(4)
+    R = T[:3, :3]
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ T[:3, 3]
+    return out
+
+
+class IkSolution(NamedTuple):
+    """One closed-form branch: ``q`` [rad] (each in [−π, π]) and its signs (shoulder, wrist, elbow) = ±1."""
+
+    q: FloatArray
+    shoulder: int
+    wrist: int
+    elbow: int
+
+
+def inverse(T_world_flange: FloatArray, tol: float = 1e-12) -> list[IkSolution]:
+    """Every UR5 configuration with this flange pose (closed form, up to 8 branches).
+
+    The spherical-wrist-free geometry of the UR arms (Hawkins, "Analytic inverse kinematics for
+    the Universal Robots UR-5/UR-10 arms", 2013), in our DH frames: with ``p`` the flange origin,
+    ``z`` its z axis and ``p_5 = p − d_6 z`` (the wrist centre of joints 5–6),
+
+        θ_1 = atan2(p_5y, p_5x) ± acos(d_4 / |p_5,xy|) + π/2
+        θ_5 = ± acos((p_x sin θ_1 − p_y cos θ_1 − d_4) / d_6)
+        θ_6 = atan2((−R_01 s_1 + R_11 c_1) / s_5, (R_00 s_1 − R_10 c_1) / s_5)
+
+    then the planar elbow from ``T_14 = T_01⁻¹ T_06 T_56⁻¹ T_45⁻¹`` (joints 2–4 turn about parallel
+    axes; frame 4's origin lies at ``(x, y) = (a_2 c_2 + a_3 c_23, a_2 s_2 + a_3 s_23)`` in frame 1):
+
+        θ_3 = ± acos((x² + y² − a_2² − a_3²) / (2 a_2 a_3)),   θ_2 = atan2(y, x) − atan2(a_3 s_3, a_2 + a_3 c_3)
+
+    and θ_4 from ``T_34 = T_23⁻¹ T_12⁻¹ T_14``. A branch whose
+    acos argument leaves [−1, 1] by more than ``tol`` does not exist (out of reach); at
+    ``sin θ_5 = 0`` (wrist singular) θ_6 is not determined and is set to 0.
+
+    Args:
+        T_world_flange: the flange pose. Shape (4, 4).
+    Returns:
+        The branches that exist, each with ``q`` of shape (6,) wrapped into [−π, π].
+    """
+    T = np.asarray(T_world_flange, dtype=float)
+    R = T[:3, :3]
+    p = T[:3, 3]
+    d1, _, _, d4, _, d6 = D_M
+    a2, a3 = A_M[1], A_M[2]
+    p5 = p - d6 * R[:, 2]
+    r_xy = math.hypot(float(p5[0]), float(p5[1]))
+    if r_xy < d4 - tol:
+        return []
+    phi = math.acos(min(1.0, d4 / r_xy))
+    psi = math.atan2(float(p5[1]), float(p5[0]))
+    out: list[IkSolution] = []
+    for shoulder in (1, -1):
+        t1 = psi + shoulder * phi + math.pi / 2
+        s1, c1 = math.sin(t1), math.cos(t1)
+        arg5 = (float(p[0]) * s1 - float(p[1]) * c1 - d4) / d6
+        if abs(arg5) > 1.0 + tol:
+            continue
+        base5 = math.acos(max(-1.0, min(1.0, arg5)))
+        for wrist in (1, -1):
+            t5 = wrist * base5
+            s5 = math.sin(t5)
+            if abs(s5) < 1e-12:
+                t6 = 0.0
+            else:
+                t6 = math.atan2(
+                    (-float(R[0, 1]) * s1 + float(R[1, 1]) * c1) / s5, (float(R[0, 0]) * s1 - float(R[1, 0]) * c1) / s5
+                )
+            T14 = _inv(_link(0, t1)) @ T @ _inv(_link(5, t6)) @ _inv(_link(4, t5))
+            px, py = float(T14[0, 3]), float(T14[1, 3])
+            r2 = px * px + py * py
+            arg3 = (r2 - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+            if abs(arg3) > 1.0 + tol:
+                continue
+            base3 = math.acos(max(-1.0, min(1.0, arg3)))
+            for elbow in (1, -1):
+                t3 = elbow * base3
+                t2 = math.atan2(py, px) - math.atan2(a3 * math.sin(t3), a2 + a3 * math.cos(t3))
+                T34 = _inv(_link(2, t3)) @ _inv(_link(1, t2)) @ T14
+                t4 = math.atan2(float(T34[1, 0]), float(T34[0, 0]))
+                q = np.array([math.remainder(v, 2 * math.pi) for v in (t1, t2, t3, t4, t5, t6)])
+                out.append(IkSolution(q, shoulder, wrist, elbow))
+    return out
