@@ -1,4 +1,4 @@
-"""Docking: a start configuration with the straight shaft through the entry (numeric IK).
+"""Docking: a start configuration with the straight shaft through the entry (closed-form IK).
 
 Given the entry point ``r`` (the screw hole's center, the RCM point), its unit axis ``n`` into
 the body and an insertion depth ``d`` of straight shaft beyond the hole, we want the snake
@@ -6,25 +6,30 @@ straight (``q_sdm = 0``) and
 
     p_world_snakebase(θ) = r + d · n,      a(θ) = n          (a = shaft axis = flange z),
 
-five conditions on six joints; the roll about the shaft stays free and is chosen by the posture
-preference. Solved by bounded nonlinear least squares (scipy) from several seeds covering the
-UR5's shoulder / elbow / wrist branches; a solution counts only if its residual is below
-``tol_m`` after a final solve without the posture term. Among those, the best keeps away from
-the wrist and elbow singularities and from the joint limits.
+five conditions on six joints. The shaft lies on joint 6's axis, so the free roll about the
+shaft (which sets the snake's bending plane) is θ_6 itself and θ_1..θ_5 are the same for
+every roll: the flange pose ``(R, p)`` with ``z = n``, ``p = r + d n − (L_au + L_shaft) n`` and any
+x axis gives θ_1..θ_5 by the UR5's closed form (``ur5.inverse``, 8 branches), and θ_6 = 0 (the
+roll farthest from joint 6's limits). A branch counts only if its residual is below ``tol_m``
+(one Gauss-Newton polish with the analytic Jacobian if the closed form falls short). Among
+them the best keeps away from the wrist and elbow singularities and from the joint limits
+(``score``); equal scores (the elbow and wrist flips mirror |sin θ_3| and |sin θ_5|) go to
+the higher elbow (elbow up: the forearm away from the patient below), then to θ_5 > 0.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from workstation.control.entry import checked_entry
 from workstation.core import FloatArray
 from workstation.kinematics import RobotModel, ur5
+
+#: Scores this close count as equal (then the branch preference decides).
+_TIE = 1e-9
 
 
 class DockingError(ValueError):
@@ -49,16 +54,54 @@ class DockResult:
 
 
 def _residual(robot: RobotModel, theta: FloatArray, goal: FloatArray, n: FloatArray) -> FloatArray:
+    """``[p_snakebase − goal; 0.1 (a − n)]`` [m]: 1 mrad of tilt weighs like 0.1 mm of offset. Shape (6,)."""
     arm = ur5.axes_and_flange(theta)
     a = arm.R[:, 2]
     p_b = arm.p + robot.tool.flange_to_snakebase_m * a
-    # Axis error scaled by 0.1 m so 1 mrad of tilt weighs like 0.1 mm of offset.
     return np.concatenate([p_b - goal, 0.1 * (a - n)])
+
+
+def _polish(robot: RobotModel, theta: FloatArray, goal: FloatArray, n: FloatArray) -> FloatArray:
+    """One Gauss-Newton step on θ_1..θ_5 (θ_6 fixed) with the analytic Jacobian of ``_residual``.
+
+    ``∂p_b/∂θ_i = z_i × (p_b − o_i)``, ``∂a/∂θ_i = z_i × a`` (joint i's axis ``z_i`` through ``o_i``).
+    """
+    arm = ur5.axes_and_flange(theta)
+    a = arm.R[:, 2]
+    p_b = arm.p + robot.tool.flange_to_snakebase_m * a
+    J = np.vstack([arm.point_jacobian(p_b), 0.1 * np.cross(arm.z, a).T])[:, :5]
+    step = np.linalg.lstsq(J, -_residual(robot, theta, goal, n), rcond=None)[0]
+    out = theta.copy()
+    out[:5] += step
+    return out
 
 
 def _score(theta: FloatArray) -> float:
     margin = float(np.min(np.minimum(theta - ur5.Q_MIN_RAD, ur5.Q_MAX_RAD - theta)))
     return min(abs(math.sin(theta[4])), abs(math.sin(theta[2])), margin)
+
+
+def _errors(robot: RobotModel, theta: FloatArray, goal: FloatArray, n: FloatArray) -> tuple[float, float]:
+    """``(position error [m], axis error [rad])`` of a candidate; the angle as ``atan2(|a × n|, a · n)``
+    (``acos`` of a dot product this close to 1 cannot resolve less than 1.5e-8 rad)."""
+    res = _residual(robot, theta, goal, n)
+    a = ur5.axes_and_flange(theta).R[:, 2]
+    return float(np.linalg.norm(res[:3])), math.atan2(float(np.linalg.norm(np.cross(a, n))), float(a @ n))
+
+
+def _flange_pose(flange_m: FloatArray, n: FloatArray) -> FloatArray:
+    """``T_world_flange`` with z along ``n`` at ``flange_m`` (x: any unit vector ⟂ n). Shape (4, 4)."""
+    i = int(np.argmin(np.abs(n)))
+    x = np.zeros(3)
+    x[i] = 1.0
+    x -= (x @ n) * n
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, 0] = x
+    T[:3, 1] = np.cross(n, x)
+    T[:3, 2] = n
+    T[:3, 3] = flange_m
+    return T
 
 
 def dock(
@@ -75,7 +118,7 @@ def dock(
         entry_point_m: screw-hole center in the world [m]. Shape (3,).
         entry_axis: axis into the body (normalized here). Shape (3,).
         insertion_m: straight shaft beyond the hole [m].
-        tol_m: accepted residual [m].
+        tol_m: accepted residual [m] (and ``tol_m / 0.1`` rad of axis error).
     """
     r, n = checked_entry(entry_point_m, entry_axis, DockingError, "entry point", "entry axis")
     tool = robot.tool
@@ -95,46 +138,23 @@ def dock(
             f"the flange would have to be {reach:.3f} m from the UR5 shoulder (reach ≈ 0.85 m): "
             f"entry {np.round(r, 3).tolist()} with axis {np.round(n, 3).tolist()} is out of reach"
         )
-    phi = math.atan2(flange[1], flange[0])
-    bounds = (ur5.Q_MIN_RAD + 1e-6, ur5.Q_MAX_RAD - 1e-6)
     best: DockResult | None = None
-    seeds = itertools.product(
-        (phi + math.pi, phi, phi + math.pi / 2, phi - math.pi / 2),
-        (-math.pi / 2.5, -math.pi / 1.6),
-        (math.pi / 2, -math.pi / 2),
-        (-math.pi / 2,),
-        (math.pi / 2, -math.pi / 2),
-    )
-    for s1, s2, s3, s4, s5 in seeds:
-        seed = np.array([s1, s2, s3, s4, s5, 0.0])
-        seed[0] = math.remainder(seed[0], 2 * math.pi)
-        # Stage 1: the posture term picks a branch and a roll near the seed.
-        sol = least_squares(
-            lambda th, sd=seed: np.concatenate([_residual(robot, th, goal, n), 1e-3 * (th - sd)]),
-            seed,
-            bounds=bounds,
-            xtol=1e-12,
-            ftol=1e-12,
-        )
-        # Stage 2: the exact conditions only, from stage 1.
-        sol = least_squares(
-            lambda th: _residual(robot, th, goal, n),
-            sol.x,
-            bounds=bounds,
-            xtol=1e-15,
-            ftol=1e-15,
-            gtol=1e-15,
-        )
-        theta = sol.x
-        res = _residual(robot, theta, goal, n)
-        pos_err = float(np.linalg.norm(res[:3]))
-        a = ur5.axes_and_flange(theta).R[:, 2]
-        ax_err = math.acos(max(-1.0, min(1.0, float(a @ n))))
+    best_key: tuple[float, float, int] | None = None
+    for sol in ur5.inverse(_flange_pose(flange, n)):
+        theta = sol.q.copy()
+        theta[5] = 0.0  # the roll: θ_1..θ_5 do not depend on it
+        pos_err, ax_err = _errors(robot, theta, goal, n)
+        if pos_err > 0.1 * tol_m or ax_err > 0.1 * tol_m / 0.1:
+            theta = _polish(robot, theta, goal, n)
+            pos_err, ax_err = _errors(robot, theta, goal, n)
         if pos_err > tol_m or ax_err > tol_m / 0.1:
             continue
-        cand = DockResult(np.append(theta, 0.0), pos_err, ax_err, _score(theta))
-        if best is None or cand.score > best.score:
-            best = cand
+        score = _score(theta)
+        elbow_z = float(ur5.axes_and_flange(theta).o[2, 2])  # height of joint 3 (frame 2's origin) [m]
+        key = (score, elbow_z, int(theta[4] > 0))
+        if best_key is None or key[0] > best_key[0] + _TIE or (key[0] >= best_key[0] - _TIE and key[1:] > best_key[1:]):
+            best = DockResult(np.append(theta, 0.0), pos_err, ax_err, score)
+            best_key = key
     if best is None:
         raise DockingError(
             f"no UR5 configuration puts the shaft through entry {np.round(r, 4).tolist()} along "
