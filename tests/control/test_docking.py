@@ -123,3 +123,37 @@ def test_equal_scores_go_to_elbow_up_then_wrist_positive(seed) -> None:
     assert res.score == pytest.approx(best, abs=1e-12)
     assert _elbow_height_m(res.q) == pytest.approx(max(c[1] for c in tied), abs=1e-12)
     assert res.q[4] > 0
+
+
+def test_out_of_reach_entry_is_rejected_with_a_reason() -> None:
+    with pytest.raises(DockingError, match="out of reach") as info:
+        dock(ROBOT, np.array([1.5, 0.0, 0.1]), np.array([0.0, 0.0, -1.0]), 0.04)
+    assert "[1.5, 0.0, 0.1]" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("point", "axis"),
+    [
+        ([0.45, 0.1, 0.1], [0.0, 0.0, 0.0]),
+        ([0.45, 0.1, 0.1], [np.nan, 0.0, -1.0]),
+        ([0.45, 0.1, 0.1], [0.0, np.inf, -1.0]),
+        ([np.nan, 0.1, 0.1], [0.0, 0.0, -1.0]),
+        ([0.45, 0.1], [0.0, 0.0, -1.0]),
+        ([0.45, 0.1, 0.1], [0.0, -1.0]),
+    ],
+)
+def test_bad_entry_raises(point, axis) -> None:
+    with pytest.raises(DockingError, match="entry"):
+        dock(ROBOT, np.array(point), np.array(axis), 0.04)
+
+
+_TOOL = ToolGeometry()
+
+
+@pytest.mark.parametrize(
+    "insertion",
+    [0.0, _TOOL.shaft_margin_m - 1e-4, _TOOL.shaft_len_m - _TOOL.shaft_margin_m + 1e-4, 0.2, -0.01, math.nan],
+)
+def test_insertion_outside_the_shaft_range_raises(seed, insertion: float) -> None:
+    with pytest.raises(DockingError, match="insertion"):
+        dock(seed.robot, seed.r, seed.n, insertion)
