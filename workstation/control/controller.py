@@ -16,10 +16,11 @@ checked on the true kinematics and shortened if the linearization let it go too 
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -61,6 +62,18 @@ def _dist(a: FloatArray, b: FloatArray | None) -> float:
 #: References (paths, dragged targets) move at most this fraction of the tip speed limit, so the
 #: tip can always catch up after a corner or a disturbance instead of lagging at the limit.
 REFERENCE_HEADROOM = 0.9
+
+
+def load_kernel() -> Any:
+    """``control.kernel`` (numba), or None where numba is missing or ``WORKSTATION_JIT=0`` asks for
+    the NumPy path. The first call in a process imports numba and loads (or compiles) the kernel."""
+    if os.environ.get("WORKSTATION_JIT", "1") == "0":
+        return None
+    try:
+        from workstation.control import kernel
+    except ImportError:
+        return None
+    return kernel
 
 
 class ControllerError(ValueError):
@@ -164,6 +177,8 @@ class StepResult(NamedTuple):
         solve_us: time spent inside the QP solver(s) [µs].
         step_us: wall time of the whole step [µs].
         iterations: piqp iterations summed over re-linearizations.
+        tip_m: the fitted model's tip at ``q_next`` [m], from the step's own check (None when held).
+            Shape (3,).
     """
 
     q_next: FloatArray
@@ -173,6 +188,7 @@ class StepResult(NamedTuple):
     solve_us: float
     step_us: float
     iterations: int
+    tip_m: FloatArray | None = None
 
     @property
     def ok(self) -> bool:
@@ -182,11 +198,17 @@ class StepResult(NamedTuple):
 class Controller:
     """The RCM-constrained differential-IK controller of the coupled robot.
 
+    ``step`` runs compiled (``control.kernel``, numba) when the kernel loads and the controller's
+    tasks, constraints and solver are the ones made here; otherwise (numba missing,
+    ``WORKSTATION_JIT=0``, ``compiled=False``, or a task or constraint added) it runs the NumPy path:
+    ``build`` then ``PiqpSolver.solve``. Both give the same steps (to the last bits; tested).
+
     Args:
         robot: coupled kinematics (knows the fitted snake model only).
         rcm_m: the RCM point ``r`` in the world [m]. Shape (3,).
         entry_axis: the entry's axis into the body (normalized here). Shape (3,).
         settings: tunables.
+        compiled: False: always the NumPy path; None/True: compiled where it can (above).
     """
 
     def __init__(
@@ -195,9 +217,11 @@ class Controller:
         rcm_m: Sequence[float] | FloatArray,
         entry_axis: Sequence[float] | FloatArray,
         settings: ControllerSettings | None = None,
+        compiled: bool | None = None,
     ) -> None:
         self.model = robot
         self.settings = settings or ControllerSettings()
+        self._fused: Any = None
         self.set_entry(rcm_m, entry_axis)
         s = self.settings
         tool = robot.tool
@@ -230,12 +254,30 @@ class Controller:
         self.regularization: DiagonalTask = Regularization(s.weights)
         #: A step whose true RCM distance exceeds this is shortened. The rows' polygon has its
         #: vertices at 98 % of ε (``rcm.LINEARIZATION_MARGIN``); the guard sits halfway to ε.
-        self._rcm_guard_m = s.eps_m * (1.0 - 0.5 * LINEARIZATION_MARGIN)
+        self.rcm_guard_m = s.eps_m * (1.0 - 0.5 * LINEARIZATION_MARGIN)
         self.solver = PiqpSolver(7, self.n_rows)
+        kernel = load_kernel() if compiled is not False else None
+        if kernel is not None:
+            from workstation.control.fused import FusedStep
+
+            self._fused = FusedStep(self, kernel)
+            # What the kernel implements: the compiled path runs only while these are unchanged.
+            self._standard = (list(self.row_constraints), list(self.box_constraints), list(self.tasks))
+            self._standard_solver = self.solver
+
+    @property
+    def compiled(self) -> bool:
+        """Whether ``step`` runs the compiled kernel (class docstring)."""
+        if self._fused is None or self.solver is not self._standard_solver:
+            return False
+        rows, boxes, tasks = self._standard
+        return self.row_constraints == rows and self.box_constraints == boxes and self.tasks == tasks
 
     def set_entry(self, rcm_m: Sequence[float] | FloatArray, entry_axis: Sequence[float] | FloatArray) -> None:
         self.rcm_m, self.entry_axis = checked_entry(rcm_m, entry_axis, ControllerError, "rcm_m", "entry_axis")
-        self._m_ref = reference_direction(self.entry_axis)
+        self.m_ref = reference_direction(self.entry_axis)
+        if self._fused is not None:
+            self._fused.set_entry(self.rcm_m, self.entry_axis, self.m_ref)
 
     def build(
         self,
@@ -250,7 +292,7 @@ class Controller:
         ``tip_start`` is the model tip at ``q_start`` (None: ``q`` is the start of the period).
         """
         st, cp = self.model.linearize(q, self.rcm_m)
-        E = perpendicular_basis(st.axis, self._m_ref)
+        E = perpendicular_basis(st.axis, self.m_ref)
         ctx = StepContext(
             q=q,
             q_start=q_start,
@@ -287,10 +329,14 @@ class Controller:
         t0 = time.perf_counter()
         q0 = np.asarray(q, dtype=float)
         target = np.asarray(target_m, dtype=float)
-        if q0.shape != (7,) or target.shape != (3,) or not math.isfinite(float(q0 @ q0) + float(target @ target)):
-            return self._hold(q0, QpStatus.INVALID, "q must be 7 and the target 3 finite numbers", t0)
+        if q0.shape != (7,) or target.shape != (3,):
+            return self.hold(q0, QpStatus.INVALID, "q must be 7 and the target 3 finite numbers", t0)
         if not (math.isfinite(dt_s) and dt_s > 0):
-            return self._hold(q0, QpStatus.INVALID, f"dt must be a positive period [s], got {dt_s}", t0)
+            return self.hold(q0, QpStatus.INVALID, f"dt must be a positive period [s], got {dt_s}", t0)
+        if self._fused is not None and self.compiled:
+            return self._fused.step(self, q0, target, dt_s, t0)
+        if not math.isfinite(float(q0 @ q0) + float(target @ target)):
+            return self.hold(q0, QpStatus.INVALID, "q must be 7 and the target 3 finite numbers", t0)
         qk = q0
         tip_start: FloatArray | None = None
         solve_us = 0.0
@@ -302,7 +348,7 @@ class Controller:
             solve_us += res.solve_us
             iters += res.iterations
             if not res.ok:
-                return self._hold(q0, res.status, res.message, t0, solve_us, iters)
+                return self.hold(q0, res.status, res.message, t0, solve_us, iters)
             qk = qk + res.dq
         # The RCM and tip-speed rows are exact to first order in Δq. If the true RCM distance at
         # the result exceeds the guard (and grew), or the true tip moved faster than the limit,
@@ -310,25 +356,33 @@ class Controller:
         # error shrinks like α².
         d, tip = self.model.rcm_distance_and_tip(qk, self.rcm_m)
         v_dt = self.settings.tip_speed_max_m_s * dt_s
-        if d > self._rcm_guard_m or _dist(tip, tip_start) > v_dt:
+        if d > self.rcm_guard_m or _dist(tip, tip_start) > v_dt:
             d0 = self.model.rcm_distance(q0, self.rcm_m)
             step = qk - q0
             alpha = 1.0
-            while (d > self._rcm_guard_m and d > d0) or _dist(tip, tip_start) > v_dt:
+            while (d > self.rcm_guard_m and d > d0) or _dist(tip, tip_start) > v_dt:
                 alpha *= 0.5
                 if alpha < 0.1:
                     msg = f"no step keeps the RCM within ε and the tip speed (RCM distance {d * 1e3:.4f} mm)"
-                    return self._hold(q0, QpStatus.NUMERICS, msg, t0, solve_us, iters)
+                    return self.hold(q0, QpStatus.NUMERICS, msg, t0, solve_us, iters)
                 qk = q0 + alpha * step
                 d, tip = self.model.rcm_distance_and_tip(qk, self.rcm_m)
+        return self.solved(q0, qk, tip, solve_us, iters, t0)
+
+    def solved(
+        self, q0: FloatArray, q_next: FloatArray, tip: FloatArray, solve_us: float, iters: int, t0: float
+    ) -> StepResult:
+        """The result of a solved step from ``q0`` to ``q_next`` with the model tip ``tip`` there
+        (both kept, not copied)."""
         return StepResult(
-            q_next=qk,
-            dq=qk - q0,
+            q_next=q_next,
+            dq=q_next - q0,
             status=QpStatus.SOLVED,
             message="",
             solve_us=solve_us,
             step_us=(time.perf_counter() - t0) * 1e6,
             iterations=iters,
+            tip_m=tip,
         )
 
     def binding(self, q: FloatArray, target_m: FloatArray, dt_s: float, tol: float = 1e-9) -> list[str]:
@@ -359,7 +413,7 @@ class Controller:
                     names.append(f"{name} ({_MEANING[name]})" if name in _MEANING else name)
         return names
 
-    def _hold(
+    def hold(
         self,
         q: FloatArray,
         status: QpStatus,
@@ -368,6 +422,7 @@ class Controller:
         solve_us: float = 0.0,
         iters: int = 0,
     ) -> StepResult:
+        """A held step: ``q_next = q`` (a copy), ``dq = 0``, and why."""
         q_safe = q if q.shape == (7,) else np.zeros(7)
         return StepResult(
             q_next=q_safe.copy(),

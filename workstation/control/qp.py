@@ -171,22 +171,49 @@ class PiqpSolver:
             return QpResult(QpStatus.INVALID, zero, 0, 0.0, "non-finite Jacobian, target or row in the QP")
         # The bounds are not pre-checked on the hot path: piqp reports contradictory bounds as
         # infeasible, and a NaN bound makes the residual check below fail.
-        if self._solver is None:
-            self._solver = self._new_solver()
-            self._solver.setup(P, c, None, None, G, h_l, h_u, x_l, x_u)
-        else:
-            self._solver.update(P=P, c=c, G=G, h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u)
-        status = _STATUS.get(self._solver.solve(), QpStatus.NUMERICS)
-        res = self._solver.result
-        iters = int(res.info.iter)
+        status, x, iters = self.run(P, c, G, h_l, h_u, x_l, x_u, True)
+        if status is not QpStatus.SOLVED:
+            return QpResult(status, zero, iters, (time.perf_counter() - t0) * 1e6, f"piqp: {status.value}")
+        dq = x / SCALE
+        viol = prob.max_violation(dq)
         elapsed = (time.perf_counter() - t0) * 1e6
+        if not (viol <= self.feasibility_tol_m):  # also rejects NaN
+            self.reset()
+            return QpResult(QpStatus.NUMERICS, zero, iters, elapsed, f"solution violates a row by {viol:.3g}")
+        return QpResult(QpStatus.SOLVED, dq, iters, elapsed)
+
+    def run(
+        self,
+        P: FloatArray,
+        c: FloatArray,
+        G: FloatArray,
+        h_l: FloatArray,
+        h_u: FloatArray,
+        x_l: FloatArray,
+        x_u: FloatArray,
+        bounds_changed: bool,
+    ) -> tuple[QpStatus, FloatArray, int]:
+        """piqp on arrays in its units and layout (``QpProblem.scaled``): ``(status, x [mm, mrad], iterations)``.
+
+        The first call (and the first after a failure) sets the solver up; later calls update it,
+        leaving out ``x_l``, ``x_u`` unless ``bounds_changed`` (piqp keeps the last ones). ``x`` is
+        piqp's, valid when solved; the caller checks it against the rows.
+        """
+        solver = self._solver
+        if solver is None:
+            solver = self._solver = self._new_solver()
+            solver.setup(P, c, None, None, G, h_l, h_u, x_l, x_u)
+        elif bounds_changed:  # positional: piqp's keywords cost a microsecond
+            solver.update(P, c, None, None, G, h_l, h_u, x_l, x_u)
+        else:
+            solver.update(P, c, None, None, G, h_l, h_u)
+        status = _STATUS.get(solver.solve(), QpStatus.NUMERICS)
+        res = solver.result
         if status is not QpStatus.SOLVED:
             # Start afresh next frame: a solver that failed may carry bad internal state.
             self._solver = None
-            return QpResult(status, zero, iters, elapsed, f"piqp: {status.value}")
-        dq = res.x / SCALE
-        viol = prob.max_violation(dq)
-        if not (viol <= self.feasibility_tol_m):  # also rejects NaN
-            self._solver = None
-            return QpResult(QpStatus.NUMERICS, zero, iters, elapsed, f"solution violates a row by {viol:.3g}")
-        return QpResult(QpStatus.SOLVED, dq, iters, elapsed)
+        return status, res.x, int(res.info.iter)
+
+    def reset(self) -> None:
+        """Set the solver up afresh on the next call (after a rejected answer)."""
+        self._solver = None

@@ -72,6 +72,16 @@ class SnakeModel:
         object.__setattr__(self, "_dw", dw)
 
     @property
+    def weights(self) -> tuple[float, ...]:
+        """``C(n, k) β_k`` [m], k = 0..n: the Bernstein sum's coefficients as ``tip`` uses them."""
+        return self._w  # type: ignore[attr-defined]
+
+    @property
+    def derivative_weights(self) -> tuple[float, ...]:
+        """``n C(n−1, k) (β_{k+1} − β_k)`` [m], k = 0..n−1: those of ``dB_n/dt``."""
+        return self._dw  # type: ignore[attr-defined]
+
+    @property
     def order(self) -> int:
         """Bernstein order n."""
         return len(self.beta_m) - 1

@@ -75,6 +75,11 @@ class RcmPolygon:
     def n_rows(self) -> int:
         return self.sides // 2 if self._paired else self.sides
 
+    @property
+    def normals_basis(self) -> np.ndarray:
+        """``(cos(2πk/m), sin(2πk/m))`` per row: ``v_k = cs_k0 e_1 + cs_k1 e_2``. Shape (n_rows, 2)."""
+        return self._cs
+
     def normals(self, E: np.ndarray) -> np.ndarray:
         """The row normals ``v_k`` (one per row) from the basis ``E = [e_1; e_2]``. Shape (n_rows, 3)."""
         return self._cs @ E

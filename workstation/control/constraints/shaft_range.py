@@ -13,6 +13,10 @@ import numpy as np
 from workstation.control.constraints.base import Rows
 from workstation.control.linearization import StepContext
 
+#: Beyond an end already: the step may not go farther, and creeps back by at most this per step [m]
+#: (so the second-order error of successive steps cannot ratchet outward).
+CREEP_BACK_M = 1e-6
+
 
 class ShaftRange:
     name = "shaft_range"
@@ -26,9 +30,7 @@ class ShaftRange:
 
     def rows(self, ctx: StepContext) -> Rows:
         s = ctx.closest.s
-        # Beyond an end already: may not go farther, and creeps back by ≤ 1 µm per step (so the
-        # second-order error of successive steps cannot ratchet outward).
-        back = 1e-6
+        back = CREEP_BACK_M
         return Rows(
             G=ctx.closest.ds_dq[None, :],
             lo=np.array((min(self.s_lo - s, back),)),

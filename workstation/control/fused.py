@@ -1,0 +1,139 @@
+"""The compiled path of ``Controller.step``: one controller's constants and buffers for ``control.kernel``.
+
+``FusedStep`` packs what the kernel needs (the entry, the limits, the tool and snake model, the
+weights) into flat arrays once, keeps the QP's arrays as views of one buffer the kernel fills in
+place (piqp takes them without a copy: contiguous, Fortran order), and runs one period: the
+kernel's ``build``, piqp, the kernel's ``finish``. Nothing is allocated per period but the
+result's two arrays.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from workstation.control.constraints import rcm, shaft_range, tip_speed
+from workstation.control.qp import SCALE, QpStatus
+from workstation.core import FloatArray
+from workstation.kinematics import ur5
+
+if TYPE_CHECKING:
+    from workstation.control.controller import Controller
+
+
+class FusedStep:
+    """The kernel's view of ``ctrl`` (its settings, tool, snake and standard tasks and constraints)."""
+
+    def __init__(self, ctrl: Controller, kernel: Any) -> None:
+        self.kernel = k = kernel
+        s = ctrl.settings
+        robot = ctrl.model
+        poly = ctrl.row_constraints[0]
+        assert isinstance(poly, rcm.RcmPolygon)
+        self.k = ctrl.n_rows
+        par = np.zeros(k.N_PAR)
+        pos, vel, sing = ctrl.box_constraints
+        par[k.P_W : k.P_W + 7] = ctrl.regularization.weights(None)  # type: ignore[arg-type]
+        par[k.P_QMIN : k.P_QMIN + 7] = pos.q_min  # type: ignore[attr-defined]
+        par[k.P_QMAX : k.P_QMAX + 7] = pos.q_max  # type: ignore[attr-defined]
+        par[k.P_QDMAX : k.P_QDMAX + 7] = vel.qd_max  # type: ignore[attr-defined]
+        tool = robot.tool
+        par[k.S_LA] = tool.actuation_len_m
+        par[k.S_LB] = tool.flange_to_snakebase_m
+        par[k.S_QMAX_SNAKE] = robot.snake.q_max_m
+        par[k.S_APOTHEM] = poly.apothem_m
+        par[k.S_RECOVER] = rcm.RECOVERY_PER_STEP * poly.eps_m
+        par[k.S_PAIRED] = 1.0 if poly.sides % 2 == 0 else 0.0
+        shaft = ctrl.row_constraints[1]
+        par[k.S_SLO] = shaft.s_lo  # type: ignore[attr-defined]
+        par[k.S_SHI] = shaft.s_hi  # type: ignore[attr-defined]
+        par[k.S_BACK] = shaft_range.CREEP_BACK_M
+        par[k.S_COS_CONE] = math.cos(ctrl.row_constraints[2].max_tilt_rad)  # type: ignore[attr-defined]
+        par[k.S_VTIP] = s.tip_speed_max_m_s
+        par[k.S_VFRAC] = 1.0 - tip_speed.LINEARIZATION_MARGIN
+        par[k.S_SIDE] = tip_speed.SIDEWAYS
+        par[k.S_SING] = sing.margin_rad  # type: ignore[attr-defined]
+        par[k.S_WC] = s.rcm_centering_weight
+        par[k.S_WP] = s.posture_weight
+        par[k.S_QPREF] = s.cable_preferred_m
+        par[k.S_SMID] = 0.5 * tool.shaft_len_m
+        par[k.S_KPOST] = s.posture_gain_per_s
+        par[k.S_VPOST] = s.posture_speed_max_m_s
+        par[k.S_GUARD] = ctrl.rcm_guard_m
+        par[k.S_SCALE] = SCALE
+        snake = robot.snake
+        self.cst = k.pack(
+            par,
+            np.asarray(poly.normals_basis, dtype=float),
+            np.array((*ur5.D_M, *ur5.A_M)),
+            np.array(snake.weights),
+            np.array(snake.derivative_weights),
+            np.array(snake.sines, dtype=float).reshape(-1, 3),
+        )
+        self.set_entry(ctrl.rcm_m, ctrl.entry_axis, ctrl.m_ref)
+        self.scratch = np.zeros(k.SCRATCH)
+        lay = k.layout(self.k)
+        self.out = np.zeros(lay["end"].start)
+        out = self.out
+        # piqp's arrays: views of ``out`` (matrices in Fortran order, as piqp takes them without a copy).
+        self.P = out[lay["P"]].reshape((7, 7), order="F")
+        self.c = out[lay["c"]]
+        self.G = out[lay["G"]].reshape((self.k, 7), order="F")
+        self.h_l, self.h_u = out[lay["h_l"]], out[lay["h_u"]]
+        self.x_l, self.x_u = out[lay["x_l"]], out[lay["x_u"]]
+        self.info = out[lay["info"]]
+        self.qk = np.zeros(7)
+        self.q0 = np.zeros(7)
+        self.target = np.zeros(3)
+        self.tip_start = np.zeros(3)
+        self.relinearizations = s.relinearizations
+
+    def set_entry(self, rcm_m: FloatArray, entry_axis: FloatArray, m_ref: FloatArray) -> None:
+        k = self.kernel
+        self.cst[k.P_R : k.P_R + 3] = rcm_m
+        self.cst[k.P_N : k.P_N + 3] = entry_axis
+        self.cst[k.P_M : k.P_M + 3] = m_ref
+
+    def step(self, ctrl: Controller, q0: FloatArray, target: FloatArray, dt_s: float, t0: float) -> Any:
+        """One period (``Controller.step``'s contract); ``t0`` the period's start (``perf_counter``)."""
+        k = self.kernel
+        build, accept, cst, scratch, out = k.build, k.accept, self.cst, self.scratch, self.out
+        qk, tip_start, q0b, tb = self.qk, self.tip_start, self.q0, self.target
+        # The kernels take only their own types: our contiguous float64 buffers.
+        q0b[:] = q0
+        tb[:] = target
+        qk[:] = q0
+        dt_s = float(dt_s)
+        solver = ctrl.solver
+        tol = float(solver.feasibility_tol_m)
+        solve_us = 0.0
+        iters = 0
+        last = self.relinearizations - 1
+        for i in range(self.relinearizations):
+            code = build(qk, q0b, tip_start, i == 0, tb, dt_s, cst, scratch, out)
+            if code != k.OK:
+                if code == k.BAD_INPUT:
+                    return ctrl.hold(q0, QpStatus.INVALID, "q must be 7 and the target 3 finite numbers", t0)
+                msg = "non-finite Jacobian, target or row in the QP"
+                return ctrl.hold(q0, QpStatus.INVALID, msg, t0, solve_us, iters)
+            ts = time.perf_counter()
+            status, x, n_it = solver.run(
+                self.P, self.c, self.G, self.h_l, self.h_u, self.x_l, self.x_u, self.info[0] != 0.0
+            )
+            iters += n_it
+            if status is not QpStatus.SOLVED:
+                solve_us += (time.perf_counter() - ts) * 1e6
+                return ctrl.hold(q0, status, f"piqp: {status.value}", t0, solve_us, iters)
+            code = accept(x, qk, q0b, tip_start, i == last, dt_s, tol, cst, scratch, out)
+            solve_us += (time.perf_counter() - ts) * 1e6
+            if code != k.OK:
+                if code == k.VIOLATED:
+                    solver.reset()
+                    msg = f"solution violates a row by {self.info[1]:.3g}"
+                    return ctrl.hold(q0, QpStatus.NUMERICS, msg, t0, solve_us, iters)
+                msg = f"no step keeps the RCM within ε and the tip speed (RCM distance {self.info[1] * 1e3:.4f} mm)"
+                return ctrl.hold(q0, QpStatus.NUMERICS, msg, t0, solve_us, iters)
+        return ctrl.solved(q0, qk.copy(), scratch[k.TIP].copy(), solve_us, iters, t0)
