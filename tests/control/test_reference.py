@@ -83,3 +83,16 @@ def test_path_reference_rejects_a_speed_that_is_not_positive() -> None:
     for v in (0.0, -0.01, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="speed"):
             PathReference(np.zeros(3), line, v, T)
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_at_many_is_at_of_each_period(closed: bool) -> None:
+    line = Polyline.through(np.array([[0.0, 0, 0], [0.01, 0, 0], [0.01, 0.01, 0], [0.01, 0.01, 0.0]]), closed=closed)
+    ref = PathReference(np.array([-0.004, 0.002, 0.001]), line, 0.005, 1 / 125)
+    n = ref.end_period + 5  # past the end: clamped
+    points, phases, arcs = ref.at_many(n)
+    for k in range(n):
+        p = ref.at(k)
+        np.testing.assert_array_equal(points[k], p.point_m)
+        assert phases[k] == p.phase and arcs[k] == p.s_m
+    np.testing.assert_array_equal(Polyline.through(np.zeros((1, 3))).at_many(np.array([0.0, 1.0])), np.zeros((2, 3)))

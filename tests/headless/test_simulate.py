@@ -58,15 +58,23 @@ class Run:
 def run(tmp_path_factory) -> Run:
     out = tmp_path_factory.mktemp("seed_run")
     callers: set[tuple[str, str]] = set()
-    real_tip = SnakePlant.tip
+    real_tip, real_tips = SnakePlant.tip, SnakePlant.tips
+
+    def caller() -> None:
+        frame = sys._getframe(2)
+        callers.add((Path(frame.f_code.co_filename).name, frame.f_code.co_name))
 
     def spy(self, q_sdm_m: float):
-        frame = sys._getframe(1)
-        callers.add((Path(frame.f_code.co_filename).name, frame.f_code.co_name))
+        caller()
         return real_tip(self, q_sdm_m)
+
+    def spy_many(self, q_sdm_m):
+        caller()
+        return real_tips(self, q_sdm_m)
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(SnakePlant, "tip", spy)
+        mp.setattr(SnakePlant, "tips", spy_many)
         summary, data = simulate.run(load_scenario(SEED), out)
     return Run(out, summary, data, callers)
 
@@ -154,8 +162,9 @@ def test_reference_moves_at_the_scenario_speed(run: Run) -> None:
 
 
 def test_controller_never_uses_the_plant(run: Run) -> None:
-    # At run time the plant's tip is asked for only by simulate.plant_tip_world.
-    assert run.plant_callers == {("simulate.py", "plant_tip_world")}
+    # At run time the plant's tip is asked for only by simulate: the reference's origin
+    # (plant_tip_world) and the recorded frames (run).
+    assert run.plant_callers == {("simulate.py", "plant_tip_world"), ("simulate.py", "run")}
     # Statically: no controller-side module imports snake_physics.
     pkg = ROOT / "workstation"
     sources = [
@@ -190,6 +199,42 @@ def test_controller_import_does_not_load_the_plant() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "False"
+
+
+BEFORE = json.loads((ROOT / "tests" / "headless" / "data" / "seed_before.json").read_text())
+
+
+def test_the_same_results_as_before_the_compiled_step_and_the_closed_form_docking(run: Run) -> None:
+    """Within 1e-9 of the run recorded before both (``data/seed_before.json``)."""
+    assert run.summary.frames == BEFORE["frames"]
+    every = BEFORE["every"]
+    np.testing.assert_allclose(run.f("tip_error_m")[::every], BEFORE["tip_error_m"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(run.f("rcm_dist_m")[::every], BEFORE["rcm_dist_m"], rtol=0, atol=1e-9)
+    for key, value in BEFORE["summary"].items():
+        assert run.json[key] == pytest.approx(value, abs=1e-9), key
+    sc = run.scenario
+    docked = simulate.dock(
+        simulate.RobotModel(simulate.load_default()),
+        np.array(sc.entry.point_m),
+        np.array(sc.entry.axis),
+        sc.entry.insertion_m,
+    )
+    np.testing.assert_allclose(docked.q, BEFORE["docked_q"], rtol=0, atol=1e-9)
+
+
+def test_the_run_replays_what_stepping_again_gives(run: Run) -> None:
+    """The frames come from the dry run's steps (``simulate.plan``); a fresh controller stepping from
+    each recorded configuration toward the same target commands the next one."""
+    sc = run.scenario
+    robot = simulate.RobotModel(simulate.load_default())
+    ctrl = simulate.Controller(robot, np.array(sc.entry.point_m), np.array(sc.entry.axis), sc.controller_settings())
+    qs = np.column_stack([run.f(c) for c in (*(f"q{i}" for i in range(1, 7)), "q_sdm_m")])
+    targets = run.vec("target")
+    q = np.array(BEFORE["docked_q"])
+    for k in range(300):
+        res = ctrl.step(q, targets[k], 1 / sc.rate_hz)
+        np.testing.assert_allclose(res.q_next, qs[k], rtol=0, atol=1e-10)
+        q = qs[k]
 
 
 def test_summary_table_is_in_millimetres(run: Run) -> None:

@@ -117,3 +117,23 @@ def test_fused_linearization_equals_the_separate_calls(q: np.ndarray, r: np.ndar
     assert cp.J_c_u is not None and np.array_equal(cp.J_c_u[:, :7], cp.J_c) and np.array_equal(cp.J_c_u[:, 7], cp.u)
     d, tip = ROBOT.rcm_distance_and_tip(q, r)
     assert d == pytest.approx(cp2.distance_m, abs=1e-13) and np.allclose(tip, st2.p_tip, atol=1e-13)
+
+
+def test_evaluate_many_equals_evaluate_and_closest_point() -> None:
+    rng = np.random.default_rng(5)
+    qs = np.column_stack([rng.uniform(-6, 6, (200, 6)), rng.uniform(0, 0.009, 200)])
+    r = np.array([0.42, 0.1, 0.05])
+    many = ROBOT.evaluate_many(qs, r)
+    for i, q in enumerate(qs):
+        st_ = ROBOT.evaluate(q)
+        cp = ROBOT.closest_point(st_, r)
+        np.testing.assert_allclose(many.R[i], st_.arm.R, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(many.p_snakebase[i], st_.p_snakebase, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(many.p_tip[i], st_.p_tip, rtol=0, atol=1e-14)
+        assert many.rcm_dist[i] == pytest.approx(cp.distance_m, abs=1e-14)
+        assert many.shaft_s[i] == pytest.approx(cp.s, abs=1e-14)
+
+
+def test_evaluate_many_rejects_bad_shape() -> None:
+    with pytest.raises(KinematicsError, match="shape"):
+        ROBOT.evaluate_many(np.zeros((3, 6)), np.zeros(3))

@@ -122,3 +122,21 @@ def test_frictionless_uniform_tube_is_constant_curvature() -> None:
     plant = SnakePlant(PlantParams(friction_coeff_per_rad=0.0, stiffness_gradient=0.0))
     theta = plant.joint_angles(Q_MAX)
     np.testing.assert_allclose(theta, theta[0], rtol=1e-12)
+
+
+def test_tips_of_many_cable_values_equal_tip_of_each(plant: SnakePlant) -> None:
+    edges = [0.0, 1e-12, 4.5e-3, 9e-3, 9e-3 + 5e-10, -5e-10]
+    q = np.concatenate([edges, np.random.default_rng(3).uniform(0, 9e-3, 300)])
+    many = plant.tips(q)
+    assert many.shape == (len(q), 3)
+    # tip warm-starts from its last solve, tips from the frictionless bound: both stop at the same
+    # 1e-13 m residual, a few 1e-13 m apart on the tip.
+    one = np.array([plant.tip(float(v)) for v in q])
+    np.testing.assert_allclose(many, one, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(many[0], plant.tip(0.0))  # straight: the links summed, as tip does
+
+
+@pytest.mark.parametrize("bad", [np.array([np.nan]), np.array([0.0, np.inf]), np.array([0.01]), np.zeros((2, 2))])
+def test_tips_rejects_bad_input(plant: SnakePlant, bad: np.ndarray) -> None:
+    with pytest.raises(ValueError, match="q_sdm_m"):
+        plant.tips(bad)

@@ -73,6 +73,17 @@ class PathReference:
         s = v * (t - self.approach_s)
         return PathPoint(self.line.at(s), "track", min(s, self.line.length_m))
 
+    def at_many(self, count: int) -> tuple[FloatArray, list[str], FloatArray]:
+        """``at(n)`` for n = 0..count−1 at once: the points [m] (shape (count, 3)), the phases and the
+        arc lengths [m] (shape (count,))."""
+        v = self.speed_m_s
+        t = np.arange(count) * self.period_s
+        approach = t < self.approach_s
+        s = v * (t - self.approach_s)
+        points = np.where(approach[:, None], self.approach.at_many(v * t), self.line.at_many(s))
+        phases = ["approach" if a else "track" for a in approach.tolist()]
+        return points, phases, np.where(approach, 0.0, np.minimum(s, self.line.length_m))
+
     def next_point(self) -> PathPoint:
         """The reference of the coming period (``n + 1``); ``advance`` once it is reached."""
         return self.at(self.n + 1)

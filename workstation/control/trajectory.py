@@ -52,6 +52,20 @@ class Polyline:
         f = 0.0 if seg <= 0 else (s_m - self.cumlen[i]) / seg
         return self.points[i] + f * (self.points[i + 1] - self.points[i])
 
+    def at_many(self, s_m: np.ndarray) -> FloatArray:
+        """``at`` of many arc lengths at once (the same arithmetic). Shape (N, 3)."""
+        s = np.asarray(s_m, dtype=float)
+        P, cum = self.points, self.cumlen
+        if len(P) == 1:
+            return np.repeat(P[:1], len(s), axis=0)
+        i = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(P) - 2)
+        seg = cum[i + 1] - cum[i]
+        f = np.divide(s - cum[i], seg, out=np.zeros_like(s), where=seg > 0)
+        out = P[i] + f[:, None] * (P[i + 1] - P[i])
+        out[s <= 0] = P[0]
+        out[s >= self.length_m] = P[-1]
+        return out
+
     def segment_index(self, s_m: float) -> int:
         """Index of the segment containing arc length ``s_m``."""
         i = int(np.searchsorted(self.cumlen, s_m, side="right")) - 1

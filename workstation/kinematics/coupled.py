@@ -104,6 +104,24 @@ class ClosestPoint(NamedTuple):
         return float(np.linalg.norm(self.u))
 
 
+class ManyStates(NamedTuple):
+    """``RobotModel.evaluate_many``: what a recorded frame needs of many configurations (world, SI).
+
+    Attributes:
+        R: ``R_world_flange``. Shape (N, 3, 3).
+        p_snakebase: snake base [m]. Shape (N, 3).
+        p_tip: tip of the fitted snake model [m]. Shape (N, 3).
+        rcm_dist: distance of the RCM point from the shaft axis [m]. Shape (N,).
+        shaft_s: arc length of the closest shaft point from the shaft start [m]. Shape (N,).
+    """
+
+    R: FloatArray
+    p_snakebase: FloatArray
+    p_tip: FloatArray
+    rcm_dist: FloatArray
+    shaft_s: FloatArray
+
+
 def _check_q(q: FloatArray) -> FloatArray:
     q = np.asarray(q, dtype=float)
     if q.shape != (7,):
@@ -265,6 +283,27 @@ class RobotModel:
             J_c_u=J_c_u,
         )
         return state, cp
+
+    def evaluate_many(self, qs: FloatArray, r_world: FloatArray) -> ManyStates:
+        """``evaluate`` and ``closest_point(·, r)`` of many configurations, vectorized (no Jacobians).
+
+        Args:
+            qs: configurations, one per row. Shape (N, 7).
+            r_world: the RCM point [m]. Shape (3,).
+        """
+        qs = np.asarray(qs, dtype=float)
+        if qs.ndim != 2 or qs.shape[1] != 7:
+            raise KinematicsError(f"qs must have shape (N, 7), got {qs.shape}")
+        R, p = ur5.flange_poses(qs)
+        a = R[:, :, 2]
+        p_s = p + self.tool.actuation_len_m * a
+        p_b = p + self.tool.flange_to_snakebase_m * a
+        tips = np.array([self.snake.tip(float(v))[:2] for v in qs[:, 6]]).reshape(-1, 2)
+        p_tip = p_b + R[:, :, 0] * tips[:, :1] + a * tips[:, 1:]
+        w = np.asarray(r_world, dtype=float) - p_s
+        s = np.einsum("ni,ni->n", w, a)
+        u = w - s[:, None] * a
+        return ManyStates(R=R, p_snakebase=p_b, p_tip=p_tip, rcm_dist=np.linalg.norm(u, axis=1), shaft_s=s)
 
     def rcm_distance(self, q: FloatArray, r_world: FloatArray) -> float:
         """Distance from ``r_world`` to the shaft axis at ``q`` [m] (FK only, no Jacobians)."""

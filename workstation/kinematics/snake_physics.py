@@ -211,6 +211,64 @@ class SnakePlant:
             z += ell * math.cos(phi)
         return np.array([x, 0.0, z])
 
+    def tips(self, q_sdm_m: FloatArray) -> FloatArray:
+        """``tip`` of many cable values at once [m]: the same statics and stopping rule, Newton run on
+        all of them together (from the frictionless lower bound; no warm start). Shape (N, 3).
+
+        Args:
+            q_sdm_m: cable displacements [m], each finite and within [0, q_max] (± ``Q_TOLERANCE_M``).
+                Shape (N,).
+        """
+        q = np.asarray(q_sdm_m, dtype=float)
+        if q.ndim != 1 or not np.all(np.isfinite(q)):
+            raise ValueError(f"q_sdm_m must be a 1-D array of finite numbers, got shape {q.shape}")
+        if np.any(q < -Q_TOLERANCE_M) or np.any(q > self._q_max + Q_TOLERANCE_M):
+            raise ValueError(f"q_sdm_m must be within [0, {self._q_max}] m, got {q.min()!r} .. {q.max()!r}")
+        q = np.clip(q, 0.0, self._q_max)
+        rc, mu, inv_kc = self._rc, self._mu, self._inv_kc
+        comp = self._compliance
+        n = len(comp)
+        bent = q > 0.0
+        lo = np.zeros_like(q)
+        hi = q / inv_kc
+        t = q / (rc * sum(comp) + inv_kc)
+        angles = np.zeros((n, len(q)))
+        todo = bent.copy()
+        for _ in range(_MAX_ITERATIONS):
+            if not todo.any():
+                break
+            idx = np.flatnonzero(todo)
+            tt = t[idx]
+            out = (tt <= lo[idx]) | (tt >= hi[idx])
+            tt = np.where(out, 0.5 * (lo[idx] + hi[idx]), tt)
+            phi = np.zeros_like(tt)
+            dphi = np.zeros_like(tt)
+            for i, c in enumerate(comp):
+                e = c * np.exp(-mu * phi)
+                th = e * tt
+                dphi = dphi + e * (1.0 - mu * tt * dphi)
+                phi = phi + th
+                angles[i, idx] = th
+            f = rc * phi + tt * inv_kc - q[idx]
+            done = np.abs(f) < _Q_RESIDUAL_TOL_M
+            lo[idx] = np.where(~done & (f < 0.0), tt, lo[idx])
+            hi[idx] = np.where(~done & (f >= 0.0), tt, hi[idx])
+            t[idx] = np.where(done, tt, tt - f / (rc * dphi + inv_kc))
+            todo[idx[done]] = False
+        else:  # pragma: no cover - Newton+bisection always converges for valid params
+            raise RuntimeError("snake plant statics did not converge")
+        h = self._h
+        half = 0.5 * h
+        x = np.zeros_like(q)
+        z = np.full_like(q, half)
+        phi = np.zeros_like(q)
+        for i in range(n):
+            phi = phi + angles[i]
+            ell = half if i == n - 1 else h
+            x = x + ell * np.sin(phi)
+            z = z + ell * np.cos(phi)
+        return np.column_stack((x, np.zeros_like(q), z))
+
     def backbone(self, q_sdm_m: float) -> FloatArray:
         """Frames along the backbone, ``T_base_k`` (4×4). Shape (N+2, 4, 4) = (29, 4, 4).
 
