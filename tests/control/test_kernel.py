@@ -161,6 +161,19 @@ def test_an_added_constraint_is_never_skipped_by_the_kernel(seed) -> None:
     assert not res.ok and np.array_equal(res.q_next, q)
 
 
+def test_a_controller_made_with_other_tasks_or_rows_is_not_fused(seed) -> None:
+    from workstation.control.fused import FusedStep
+    from workstation.control.tasks import TipTracking
+
+    ctrl = _ctrl(seed, False)
+    assert FusedStep.supports(ctrl)
+    ctrl.tasks = [*ctrl.tasks, TipTracking()]
+    assert not FusedStep.supports(ctrl)
+    ctrl = _ctrl(seed, False)
+    ctrl.row_constraints = [*ctrl.row_constraints[:3], _Contradiction(), ctrl.row_constraints[3]]
+    assert not FusedStep.supports(ctrl)
+
+
 @pytest.mark.parametrize("compiled", [True, False])
 def test_a_solution_violating_its_rows_is_not_applied(seed, compiled: bool) -> None:
     ctrl = _ctrl(seed, compiled)

@@ -260,10 +260,11 @@ class Controller:
         if kernel is not None:
             from workstation.control.fused import FusedStep
 
-            self._fused = FusedStep(self, kernel)
-            # What the kernel implements: the compiled path runs only while these are unchanged.
-            self._standard = (list(self.row_constraints), list(self.box_constraints), list(self.tasks))
-            self._standard_solver = self.solver
+            if FusedStep.supports(self):
+                self._fused = FusedStep(self, kernel)
+                # What the kernel implements: the compiled path runs only while these are unchanged.
+                self._standard = (list(self.row_constraints), list(self.box_constraints), list(self.tasks))
+                self._standard_solver = self.solver
 
     @property
     def compiled(self) -> bool:

@@ -24,8 +24,29 @@ if TYPE_CHECKING:
     from workstation.control.controller import Controller
 
 
+#: What ``kernel.build`` implements, in this order: a controller with other rows, boxes or tasks
+#: (say a new constraint in ``Controller.__init__``) is not fused (``supports``).
+ROWS = ("RcmPolygon", "ShaftRange", "EntryCone", "TipSpeed")
+BOXES = ("PositionLimits", "VelocityLimits", "SingularityMargins")
+TASKS = ("TipTracking", "RcmCentering", "Posture")
+
+
 class FusedStep:
     """The kernel's view of ``ctrl`` (its settings, tool, snake and standard tasks and constraints)."""
+
+    @staticmethod
+    def supports(ctrl: Controller) -> bool:
+        """Whether the kernel computes exactly ``ctrl``'s QP: its rows, boxes and tasks by type and order."""
+
+        def names(objs: list[Any]) -> tuple[str, ...]:
+            return tuple(type(o).__name__ for o in objs)
+
+        return (
+            names(ctrl.row_constraints) == ROWS
+            and names(ctrl.box_constraints) == BOXES
+            and names(ctrl.tasks) == TASKS
+            and type(ctrl.regularization).__name__ == "Regularization"
+        )
 
     def __init__(self, ctrl: Controller, kernel: Any) -> None:
         self.kernel = k = kernel
