@@ -53,6 +53,7 @@ def measure(n_steps: int) -> dict[str, np.ndarray]:
     f = ctrl._fused
     k = f.kernel
     t_build, t_qp, t_accept, t_step = (np.empty(n_steps) for _ in range(4))
+    result = np.empty(17)
     q = q0.copy()
     for i, target in enumerate(targets):
         qk = q.copy()
@@ -61,7 +62,7 @@ def measure(n_steps: int) -> dict[str, np.ndarray]:
         b = time.perf_counter()
         _, x, _ = ctrl.solver.run(f.P, f.c, f.G, f.h_l, f.h_u, f.x_l, f.x_u, True)
         c = time.perf_counter()
-        k.accept(x, qk, q, f.tip_start, True, dt, 1e-7, f.cst, f.scratch, f.out)
+        k.accept(x, qk, q, f.tip_start, True, dt, 1e-7, f.cst, f.scratch, f.out, result)
         d = time.perf_counter()
         res = ctrl.step(q, target, dt)
         e = time.perf_counter()

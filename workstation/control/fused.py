@@ -3,26 +3,25 @@
 ``FusedStep`` packs what the kernel needs (the entry, the limits, the tool and snake model, the
 weights) into flat arrays once, keeps the QP's arrays as views of one buffer the kernel fills in
 place (piqp takes them without a copy: contiguous, Fortran order), and runs one period: the
-kernel's ``build``, piqp, the kernel's ``finish``. Nothing is allocated per period but the
-result's two arrays.
+kernel's ``build``, piqp, the kernel's ``accept``. Nothing is allocated per period but the
+result's one array (``q_next``, ``dq`` and ``tip_m`` are views of it).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from workstation.control.constraints import rcm, shaft_range, tip_speed
+
+# Imported by ``Controller.__init__`` (never before controller.py has loaded).
+from workstation.control.controller import Controller, StepResult
 from workstation.control.qp import SCALE, QpStatus
 from workstation.core import FloatArray
 from workstation.kinematics import ur5
-
-if TYPE_CHECKING:
-    from workstation.control.controller import Controller
-
 
 #: What ``kernel.build`` implements, in this order: a controller with other rows, boxes or tasks
 #: (say a new constraint in ``Controller.__init__``) is not fused (``supports``).
@@ -106,6 +105,7 @@ class FusedStep:
         self.h_l, self.h_u = out[lay["h_l"]], out[lay["h_u"]]
         self.x_l, self.x_u = out[lay["x_l"]], out[lay["x_u"]]
         self.info = out[lay["info"]]
+        self.arrays = (self.P, self.c, self.G, self.h_l, self.h_u, self.x_l, self.x_u)
         self.qk = np.zeros(7)
         self.q0 = np.zeros(7)
         self.target = np.zeros(3)
@@ -122,39 +122,54 @@ class FusedStep:
         """One period (``Controller.step``'s contract); ``t0`` the period's start (``perf_counter``)."""
         k = self.kernel
         build, accept, cst, scratch, out = k.build, k.accept, self.cst, self.scratch, self.out
-        qk, tip_start, q0b, tb = self.qk, self.tip_start, self.q0, self.target
-        # The kernels take only their own types: our contiguous float64 buffers.
-        q0b[:] = q0
-        tb[:] = target
-        qk[:] = q0
+        qk, tip_start = self.qk, self.tip_start
         dt_s = float(dt_s)
         solver = ctrl.solver
         tol = float(solver.feasibility_tol_m)
+        q_in, t_in = q0, target
+        result = np.empty(17)  # the step's q_next, dq and model tip (views of it are returned)
         solve_us = 0.0
         iters = 0
         last = self.relinearizations - 1
         for i in range(self.relinearizations):
-            code = build(qk, q0b, tip_start, i == 0, tb, dt_s, cst, scratch, out)
+            try:
+                code = build(qk, q_in, tip_start, i == 0, t_in, dt_s, cst, scratch, out)
+            except TypeError:  # not a contiguous, writeable float64 vector: through our own buffers
+                q_in, t_in = self.q0, self.target
+                q_in[:] = q0
+                t_in[:] = target
+                code = build(qk, q_in, tip_start, i == 0, t_in, dt_s, cst, scratch, out)
             if code != k.OK:
                 if code == k.BAD_INPUT:
                     return ctrl.hold(q0, QpStatus.INVALID, "q must be 7 and the target 3 finite numbers", t0)
                 msg = "non-finite Jacobian, target or row in the QP"
                 return ctrl.hold(q0, QpStatus.INVALID, msg, t0, solve_us, iters)
             ts = time.perf_counter()
-            status, x, n_it = solver.run(
-                self.P, self.c, self.G, self.h_l, self.h_u, self.x_l, self.x_u, self.info[0] != 0.0
-            )
+            status, x, n_it = solver.run(*self.arrays, out[-2] != 0.0)  # out[-2]: the box changed
             iters += n_it
             if status is not QpStatus.SOLVED:
                 solve_us += (time.perf_counter() - ts) * 1e6
                 return ctrl.hold(q0, status, f"piqp: {status.value}", t0, solve_us, iters)
-            code = accept(x, qk, q0b, tip_start, i == last, dt_s, tol, cst, scratch, out)
+            try:
+                code = accept(x, qk, q_in, tip_start, i == last, dt_s, tol, cst, scratch, out, result)
+            except TypeError:  # piqp handed back another array type than a float64 vector
+                x = np.array(x, dtype=float)
+                code = accept(x, qk, q_in, tip_start, i == last, dt_s, tol, cst, scratch, out, result)
             solve_us += (time.perf_counter() - ts) * 1e6
             if code != k.OK:
                 if code == k.VIOLATED:
                     solver.reset()
-                    msg = f"solution violates a row by {self.info[1]:.3g}"
+                    msg = f"solution violates a row by {out[-1]:.3g}"
                     return ctrl.hold(q0, QpStatus.NUMERICS, msg, t0, solve_us, iters)
-                msg = f"no step keeps the RCM within ε and the tip speed (RCM distance {self.info[1] * 1e3:.4f} mm)"
+                msg = f"no step keeps the RCM within ε and the tip speed (RCM distance {out[-1] * 1e3:.4f} mm)"
                 return ctrl.hold(q0, QpStatus.NUMERICS, msg, t0, solve_us, iters)
-        return ctrl.solved(q0, qk.copy(), scratch[k.TIP].copy(), solve_us, iters, t0)
+        return StepResult(
+            q_next=result[:7],
+            dq=result[7:14],
+            status=QpStatus.SOLVED,
+            message="",
+            solve_us=solve_us,
+            step_us=(time.perf_counter() - t0) * 1e6,
+            iterations=iters,
+            tip_m=result[14:],
+        )

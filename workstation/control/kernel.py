@@ -95,8 +95,6 @@ _f8, _b1, _i8 = numba.types.float64, numba.types.boolean, numba.types.int64
 #: ``scratch``: ``build`` uses [0, 195 + rows of the polygon ≤ 259), ``finish`` [_F0, SCRATCH).
 _F0 = 260
 SCRATCH = _F0 + 16
-#: Where ``accept`` leaves the model tip at the accepted ``q`` [m] (after the period's last solve).
-TIP = slice(_F0, _F0 + 3)
 
 _SA = np.array((1.0, 0.0, 0.0, 1.0, -1.0, 0.0))
 _CA = np.array((0.0, 1.0, 1.0, 0.0, 0.0, 1.0))
@@ -206,10 +204,13 @@ def build(
     scratch: FloatArray,
     out: FloatArray,
 ) -> int:
-    """The QP at ``q`` into ``out`` (``layout``); ``first``: ``q`` is the period's start, and its tip
-    is written to ``tip_start`` too. Returns ``OK``, ``BAD_INPUT`` (q or target not finite) or
-    ``BAD_QP`` (a non-finite Jacobian or row)."""
+    """The QP at ``q`` into ``out`` (``layout``); ``first``: the period's first linearization, ``q``
+    is set to ``q_start`` and its tip written to ``tip_start``. Returns ``OK``, ``BAD_INPUT`` (q or
+    target not finite) or ``BAD_QP`` (a non-finite Jacobian or row)."""
     par, cs, dh, w, dw, sines = _unpack(cst)
+    if first:
+        for i in range(7):
+            q[i] = q_start[i]
     acc = 0.0
     for i in range(7):
         acc += q[i] * q[i]
@@ -447,7 +448,7 @@ def _violation(x: FloatArray, k: int, scale: float, out: FloatArray) -> float:
 
 
 @numba.njit(
-    [_i8(x, _V, _V, _V, _b1, _f8, _f8, _V, _V, _V) for x in (_RO, _V)], cache=True, nogil=True, error_model="numpy"
+    [_i8(x, _V, _V, _V, _b1, _f8, _f8, _V, _V, _V, _V) for x in (_RO, _V)], cache=True, nogil=True, error_model="numpy"
 )
 def accept(
     x: FloatArray,
@@ -460,12 +461,14 @@ def accept(
     cst: FloatArray,
     scratch: FloatArray,
     out: FloatArray,
+    result: FloatArray,
 ) -> int:
     """piqp's answer ``x`` [mm, mrad]: rejected (``VIOLATED``, the violation [SI] in ``out``'s info)
     if it violates a row or box by more than ``tol``, else ``qk += x / scale``; on the ``last``
     solve of the period, the true-kinematics check of ``Controller.step`` on ``qk`` (shortened in
     place if needed; ``NO_SHORT_STEP`` with the RCM distance [m] in the info if no step is short
-    enough). Returns ``OK`` or the reason."""
+    enough), and then ``result`` = ``[q_next (7), q_next − q0 (7), the model tip there (3)]``.
+    Returns ``OK`` or the reason."""
     par, cs, dh, w, dw, sines = _unpack(cst)
     k = cs.shape[0] + 5
     scale = par[S_SCALE]
@@ -500,6 +503,10 @@ def accept(
             d = _rcm_distance_and_tip(qk, par, dh, w, dw, sines, scratch, tip)
             ex, ey, ez = tip[0] - tip_start[0], tip[1] - tip_start[1], tip[2] - tip_start[2]
             moved = math.sqrt(ex * ex + ey * ey + ez * ez)
+    for j in range(7):
+        result[j] = qk[j]
+        result[7 + j] = qk[j] - q0[j]
+    result[14], result[15], result[16] = tip[0], tip[1], tip[2]
     return OK
 
 
@@ -518,4 +525,4 @@ def warm_up() -> None:
     build(q, q, tip, True, np.ones(3), 0.01, cst, scratch, out)
     x = np.zeros(7)
     x.flags.writeable = False
-    accept(x, q.copy(), q, tip, True, 0.01, 1e-7, cst, scratch, out)
+    accept(x, q.copy(), q, tip, True, 0.01, 1e-7, cst, scratch, out, np.zeros(17))
