@@ -131,7 +131,15 @@ def test_evaluate_many_equals_evaluate_and_closest_point() -> None:
         np.testing.assert_allclose(many.p_snakebase[i], st_.p_snakebase, rtol=0, atol=1e-14)
         np.testing.assert_allclose(many.p_tip[i], st_.p_tip, rtol=0, atol=1e-14)
         assert many.rcm_dist[i] == pytest.approx(cp.distance_m, abs=1e-14)
-        assert many.shaft_s[i] == pytest.approx(cp.s, abs=1e-14)
+
+
+def test_shaft_arc_is_closest_point_s_bit_for_bit() -> None:
+    # recording.export recomputes shaft_s_m with closest_point; simulate writes shaft_arc_m.
+    rng = np.random.default_rng(6)
+    r = np.array([0.42, 0.1, 0.05])
+    for _ in range(300):
+        q = np.append(rng.uniform(-6, 6, 6), rng.uniform(0, 0.009))
+        assert ROBOT.shaft_arc_m(q, r) == ROBOT.closest_point(ROBOT.evaluate(q), r).s
 
 
 def test_evaluate_many_rejects_bad_shape() -> None:

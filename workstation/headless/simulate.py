@@ -168,7 +168,8 @@ def run(
         data[f"model_tip_{a}_m"] = model.p_tip[:, j]
     data["tip_error_m"] = np.linalg.norm(tip - targets, axis=1)
     data["rcm_dist_m"] = model.rcm_dist
-    data["shaft_s_m"] = model.shaft_s
+    # Bit for bit as the telemetry export recomputes it (closest_point), so an export equals frames.csv.
+    data["shaft_s_m"] = np.array([robot.shaft_arc_m(q, r) for q in qs])
     data["step_us"] = steps.step_us
     data["solve_us"] = steps.solve_us
     data["status"] = np.asarray(steps.status, dtype=object)

@@ -112,14 +112,12 @@ class ManyStates(NamedTuple):
         p_snakebase: snake base [m]. Shape (N, 3).
         p_tip: tip of the fitted snake model [m]. Shape (N, 3).
         rcm_dist: distance of the RCM point from the shaft axis [m]. Shape (N,).
-        shaft_s: arc length of the closest shaft point from the shaft start [m]. Shape (N,).
     """
 
     R: FloatArray
     p_snakebase: FloatArray
     p_tip: FloatArray
     rcm_dist: FloatArray
-    shaft_s: FloatArray
 
 
 def _check_q(q: FloatArray) -> FloatArray:
@@ -285,7 +283,8 @@ class RobotModel:
         return state, cp
 
     def evaluate_many(self, qs: FloatArray, r_world: FloatArray) -> ManyStates:
-        """``evaluate`` and ``closest_point(·, r)`` of many configurations, vectorized (no Jacobians).
+        """``evaluate`` and the RCM distance of many configurations, vectorized (no Jacobians); equal to
+        ``evaluate`` and ``closest_point(·, r)`` to the last bits, not bit for bit.
 
         Args:
             qs: configurations, one per row. Shape (N, 7).
@@ -303,7 +302,15 @@ class RobotModel:
         w = np.asarray(r_world, dtype=float) - p_s
         s = np.einsum("ni,ni->n", w, a)
         u = w - s[:, None] * a
-        return ManyStates(R=R, p_snakebase=p_b, p_tip=p_tip, rcm_dist=np.linalg.norm(u, axis=1), shaft_s=s)
+        return ManyStates(R=R, p_snakebase=p_b, p_tip=p_tip, rcm_dist=np.linalg.norm(u, axis=1))
+
+    def shaft_arc_m(self, q: FloatArray, r_world: FloatArray) -> float:
+        """``closest_point(evaluate(q), r).s`` [m] by the same operations (the same bits), without the
+        Jacobians: the arc length of the shaft point closest to ``r`` from the shaft start."""
+        arm = ur5.axes_and_flange(q)
+        a = arm.R[:, 2]
+        p_s = arm.p + self.tool.actuation_len_m * a
+        return float((r_world - p_s) @ a)
 
     def rcm_distance(self, q: FloatArray, r_world: FloatArray) -> float:
         """Distance from ``r_world`` to the shaft axis at ``q`` [m] (FK only, no Jacobians)."""
