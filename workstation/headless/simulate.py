@@ -212,7 +212,6 @@ def main_simulate(scenario_path: str, out: str | None, allow_lag: bool = False, 
     from workstation.control.controller import load_kernel
     from workstation.headless.scenario import load_scenario
 
-    t_start = time.perf_counter()
     try:
         sc = load_scenario(scenario_path)
         # Start-up, before the run's clock: the compiled control step (numba and its cached kernel).
@@ -240,7 +239,7 @@ def main_simulate(scenario_path: str, out: str | None, allow_lag: bool = False, 
         return 2
     print(summary.table())
     print(
-        f"started in {t0 - t_start:.2f} s (compiled control step {t0 - t_kernel:.2f} s); simulated in {t_run:.2f} s"
+        f"compiled control step loaded in {t0 - t_kernel:.2f} s; simulated in {t_run:.2f} s"
         + (f"; wrote {out}/frames.csv and summary.json" if out else "")
     )
     return 0
