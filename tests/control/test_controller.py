@@ -18,8 +18,8 @@ DT = 1 / 125
 SLACK = 1e-9
 
 
-def _ctrl(seed, **overrides) -> Controller:
-    return Controller(seed.robot, seed.r, seed.n, replace(seed.settings, **overrides))
+def _ctrl(seed, compiled: bool | None = None, **overrides) -> Controller:
+    return Controller(seed.robot, seed.r, seed.n, replace(seed.settings, **overrides), compiled=compiled)
 
 
 def _check_step(seed, ctrl: Controller, q: np.ndarray, res, dt: float) -> None:
@@ -49,9 +49,11 @@ vec3 = st.tuples(*(st.floats(-5e-3, 5e-3) for _ in range(3))).map(np.array)
     warmup_steps=st.integers(0, 25),
     target=vec3,
     dt=st.sampled_from([DT, 0.002, 0.02]),
+    compiled=st.booleans(),
 )
-def test_step_keeps_rcm_cable_and_speed_limits(seed, cable, warmup_target, warmup_steps, target, dt) -> None:
-    ctrl = _ctrl(seed)
+def test_step_keeps_rcm_cable_and_speed_limits(seed, cable, warmup_target, warmup_steps, target, dt, compiled) -> None:
+    """On both paths (the compiled kernel and the NumPy one)."""
+    ctrl = _ctrl(seed, compiled)
     q = seed.q
     q[6] = cable
     tip0 = seed.robot.evaluate(q).p_tip
@@ -74,12 +76,13 @@ def test_true_tip_displacement_within_tip_speed_budget(seed) -> None:
     assert moved <= ctrl.settings.tip_speed_max_m_s * DT + SLACK
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("cable", [0.0, 0.003, 0.0089])
 @pytest.mark.parametrize("offset", [(5e-5, 0, 0), (0, -5e-5, 0), (0, 0, 5e-5), (3e-5, 3e-5, -3e-5)])
-def test_reachable_target_is_reached_in_one_step(seed, cable: float, offset) -> None:
+def test_reachable_target_is_reached_in_one_step(seed, cable: float, offset, compiled: bool) -> None:
     # Pure tracking: without the secondary tasks (posture, RCM centering), which trade µm of tip
     # error for posture and move in the null space while the tip holds.
-    ctrl = _ctrl(seed, posture_weight=0.0, rcm_centering_weight=0.0)
+    ctrl = _ctrl(seed, compiled, posture_weight=0.0, rcm_centering_weight=0.0)
     q = seed.q
     q[6] = cable
     target = seed.robot.evaluate(q).p_tip + np.array(offset)
