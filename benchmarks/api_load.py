@@ -86,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
         status, body, _ = c.call(method, path)
         if status != 200:
             raise SystemExit(f"{method} {path}: {status} {body}")
+        if path == "/control":
+            c.headers["X-Lease-Id"] = body["lease_id"]  # the holder's commands carry it
     _, s0, _ = c.call("GET", "/state")
     tip0 = np.asarray(s0["model_tip_m"])
     axis = np.asarray(s0["entry_axis"])

@@ -101,20 +101,21 @@ _COUNT_BATCHES = """
 
 #: Drags the target gizmo along a circle from the page (viser's drag messages through its worker).
 _START_DRAG = """
-([c, u, v, r, periodS, hz]) => {
+([c, u, v, r, periodS, hz, owner]) => {
   // In the page: through the worker, as viser's client sends. In the worker: its own handler.
   const inPage = typeof window !== "undefined";
   const send = inPage
     ? (m) => window.__viserWorker.postMessage({type: "send", message: m})
     : (m) => self.onmessage({data: {type: "send", message: m}});
   self.__sends = [];  // [wall ms, x, y, z]
-  send({type: "TransformControlsDragStartMessage", name: "/target", owner: ""});
+  self.__owner = owner;  // the page's own gizmo: its viser client id
+  send({type: "TransformControlsDragStartMessage", name: "/target", owner});
   const t0 = performance.now();
   self.__dragTimer = setInterval(() => {
     const a = 2 * Math.PI * (performance.now() - t0) / 1000 / periodS;
     const k1 = r * (Math.cos(a) - 1), k2 = r * Math.sin(a);
     const p = [0, 1, 2].map((i) => c[i] + k1 * u[i] + k2 * v[i]);
-    send({type: "TransformControlsUpdateMessage", name: "/target", wxyz: [1, 0, 0, 0], position: p, owner: ""});
+    send({type: "TransformControlsUpdateMessage", name: "/target", wxyz: [1, 0, 0, 0], position: p, owner});
     self.__sends.push([performance.timeOrigin + performance.now(), p[0], p[1], p[2]]);
   }, 1000 / hz);
 }
@@ -123,7 +124,7 @@ _START_DRAG = """
 _STOP_DRAG = """
 () => {
   clearInterval(self.__dragTimer);
-  const m = {type: "TransformControlsDragEndMessage", name: "/target", owner: ""};
+  const m = {type: "TransformControlsDragEndMessage", name: "/target", owner: self.__owner};
   if (typeof window !== "undefined") window.__viserWorker.postMessage({type: "send", message: m});
   else self.onmessage({data: {type: "send", message: m}});
   return self.__sends;
@@ -162,6 +163,7 @@ def _child(args: argparse.Namespace) -> None:
         ws.viewer.stop()  # type: ignore[attr-defined]
     snaps: list[Any] = []
     lost = [0]
+    stops: list[float] = []  # wall s of each enabled → disabled period (e.g. the deadman)
     done = threading.Event()
 
     def drain() -> None:
@@ -169,9 +171,13 @@ def _child(args: argparse.Namespace) -> None:
         finished = False
         while not finished:
             finished = done.wait(0.5)  # one last drain after ``done``
-            cols = svc.columns_since(last, ["wall_s", "period_s", "target_m", "reference_m"])
+            cols = svc.columns_since(last, ["wall_s", "period_s", "target_m", "reference_m", "enabled"])
             if len(cols["seq"]):
                 lost[0] += int(cols["seq"][0]) - last - 1 + int(np.sum(np.diff(cols["seq"]) - 1))
+                on = cols["enabled"].astype(bool)
+                stops.extend(
+                    float(w) for w, a, b in zip(cols["wall_s"][1:], on[:-1], on[1:], strict=True) if a and not b
+                )
                 snaps.extend(
                     (float(w), float(p), t.tobytes(), r.tobytes())
                     for w, p, t, r in zip(
@@ -189,13 +195,14 @@ def _child(args: argparse.Namespace) -> None:
             p = ev.target.position
             received.append((time.time(), float(p[0]), float(p[1]), float(p[2])))
 
-    ws.viewer.gizmo.on_update(on_gizmo)  # type: ignore[attr-defined]
+    ws.viewer.add_gizmo_listener(on_gizmo)  # type: ignore[attr-defined]
     snap = svc.snapshot()
     print(
         "READY "
         + json.dumps(
             {
                 "port": port,
+                "url": ws.control_url,
                 "tip": snap.model_tip_m.tolist(),
                 "axis": snap.entry_axis.tolist(),
                 "scheduling": svc.scheduling,
@@ -211,6 +218,8 @@ def _child(args: argparse.Namespace) -> None:
             continue
         if cmd[0] == "mark":
             marks[cmd[1]] = (time.time(), int(ws.viewer.frames_sent))  # type: ignore[attr-defined]
+        elif cmd[0] == "client":  # the viser client id of a page's session (its gizmo's owner)
+            print(f"CLIENT {ws.viewer.client_of_session(cmd[1])}", flush=True)  # type: ignore[attr-defined]
         elif cmd[0] == "stop":
             break
     done.set()
@@ -233,6 +242,7 @@ def _child(args: argparse.Namespace) -> None:
         "targets": targets,
         "received": received,
         "held_steps": held,
+        "motion_stops": stops,
         "scene_frames": list(ws.viewer.frame_log),  # type: ignore[attr-defined]
         "scheduling": svc.scheduling,
         "priority": f"{ws.server_scheduling}, {priority}",
@@ -368,6 +378,15 @@ class _Child:
     def mark(self, name: str) -> None:
         self.send(f"mark {name}")
 
+    def client_of(self, session: str) -> str:
+        """The viser client id of a page's session (``window.__sdmSession``), as the child knows it."""
+        self.send(f"client {session}")
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            if line.startswith("CLIENT "):
+                return line.split()[1]
+        raise RuntimeError("the workstation process exited")
+
     def finish(self) -> None:
         self.send("stop")
         assert self.proc.stdout is not None
@@ -400,7 +419,7 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="sdm-jitter-") as tmp:
         out = Path(tmp) / "child.json"
         child = _Child(args, out)
-        url = f"http://127.0.0.1:{child.info['port']}"
+        url = child.info["url"]  # with the token: the pages may take control
         pages: list[Any] = []
         ctxs: list[Any] = []
         wall: dict[str, float] = {}
@@ -460,9 +479,11 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
                 wall["measure_start"] = time.time() * 1e3
                 dragger: Any = None
                 if pages and holder_ok:  # a stalled page: the window is measured without a drag
+                    owner = child.client_of(pages[0].evaluate("() => window.__sdmSession"))
                     dragger = pages[0] if args.drag_from == "page" else _ws_worker(pages[0])
                     dragger.evaluate(
-                        _START_DRAG, [tip.tolist(), u.tolist(), v.tolist(), args.radius_m, args.circle_s, args.drag_hz]
+                        _START_DRAG,
+                        [tip.tolist(), u.tolist(), v.tolist(), args.radius_m, args.circle_s, args.drag_hz, owner],
                     )
                 t_end = time.monotonic() + args.seconds
                 with host_steal.StealMeter() as steal:
@@ -625,6 +646,9 @@ def analyse(d: dict[str, Any], rate_hz: float) -> dict[str, Any]:
             "server_to_loop": np.asarray(loop_lat) * 1e3,
         },
         "held_steps": d["held_steps"],
+        "motion_stops": [
+            w - m["measure_start"][0] for w in d["motion_stops"] if m["measure_start"][0] <= w <= m["measure_end"][0]
+        ],
         "scheduling": d["scheduling"],
         "priority": d["priority"],
         "lost_records": d["lost_records"],
@@ -698,7 +722,9 @@ def report(r: dict[str, Any], args: argparse.Namespace) -> None:
     d = r["drag"]
     print(
         f"\ndrag latency: {d['sends']} gizmo updates sent ({d['send_rate']:.1f}/s), {d['matched']} matched to a "
-        f"moving reference, {d['superseded']} superseded/unmatched; held steps {r['held_steps']}"
+        f"moving reference, {d['superseded']} superseded/unmatched; held steps {r['held_steps']}; "
+        f"motion stopped (e.g. the deadman: the holder page's heartbeats late) {len(r['motion_stops'])} times"
+        + (f" at {', '.join(f'{t:.1f}' for t in r['motion_stops'][:5])} s" if r["motion_stops"] else "")
     )
     print(f"{'latency ms':<38} {'median':>8} {'p95':>8} {'max':>8}")
     for name, key in [

@@ -151,8 +151,8 @@ def main() -> int:
             poller = IdlePoller(loop_cpu)
             poller.start()
         rt = 0 if args.no_fifo else 10
-        # staleness is counted here, not acted on: a 2-period fault would end the run on a busy machine
-        arm = UrRtdeArm(UrArmConfig(host=host, rate_hz=args.rate, rt_priority=rt, stale_periods=250))
+        # staleness is counted here, not acted on: the loosest lost bound (0.1 s)
+        arm = UrRtdeArm(UrArmConfig(host=host, rate_hz=args.rate, rt_priority=rt, lost_after_s=0.1))
         arm.connect()
         st = arm.state()
         if st.link != LinkState.READY:
@@ -251,7 +251,7 @@ def main() -> int:
     stale = int(np.sum(age > 2 * period))
     print(
         f"  state age at each iteration [ms]: median {np.median(age) * 1e3:.2f}  max {age.max() * 1e3:.2f};"
-        f" older than 2 periods (a stale_periods=2 fault) at {stale} of {n}"
+        f" older than 2 periods (late) at {stale} of {n}"
     )
     print("peer")
     nodelay = arm.nodelay_sockets if arm else 0

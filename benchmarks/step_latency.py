@@ -10,6 +10,10 @@ path (``compiled=False``). Run: ``python benchmarks/step_latency.py [--steps N]`
 (``benchmarks/ik_peers.py``: position task, configuration and velocity limits, daqp) along the same
 target path, and prints medians, p99s and ratios; then our QP solved by piqp and by daqp; then a
 sanity check that the three models and steps move the tip the same way.
+
+``--fixtures`` times the step with virtual fixtures on (the NumPy path) along the shipped raster that
+runs 4 mm past the irregular lesion's wall, against the fixture-free step (compiled and NumPy) on the
+same targets in the same run, and the fixture parts of the step (rows, projection, post-solve check).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import argparse
 import logging
 import platform
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -96,6 +101,69 @@ def measure(n_steps: int) -> dict[str, np.ndarray]:
     out["NumPy: FK + Jacobians + rows + tasks (build)"] = t_bld * 1e6
     out["NumPy: QP: piqp update + solve + checks"] = t_qp * 1e6
     out["NumPy: whole step (Controller.step)"] = t_step * 1e6
+    return out
+
+
+def _raster(n_steps: int) -> tuple[Any, RobotModel, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray], float]:
+    """``(scenario, robot, r, n, q_docked, targets, dt)`` along the irregular lesion's raster (looped)."""
+    from workstation.headless.scenario import load_scenario as load
+
+    sc = load(Path(__file__).resolve().parents[1] / "assets" / "scenarios" / "irregular_lesion.json")
+    robot = RobotModel(load_default())
+    r, n = np.asarray(sc.entry.point_m), np.asarray(sc.entry.axis)
+    q = dock(robot, r, n, sc.entry.insertion_m).q
+    dt = 1.0 / sc.rate_hz
+    path = np.vstack([robot.evaluate(q).p_tip, sc.path_array()])
+    line = Polyline.through(np.vstack([path, path[1:][::-1]]), closed=False)  # there and back, looped
+    targets = [line.at((k * sc.speed_m_s * dt) % line.length_m) for k in range(1, n_steps + 1)]
+    return sc, robot, r, n, q, targets, dt
+
+
+def measure_fixtures(n_steps: int) -> dict[str, np.ndarray]:
+    """Whole-step times [µs] with and without fixtures on the raster, and the tip fixture's parts."""
+    from workstation.control import BodySpec, FixtureSpec, PlaneSpec, build_fixtures
+
+    sc, robot, r, n, q0, targets, dt = _raster(n_steps)
+    lesion = sc.lesion_surface()
+    tip0 = robot.evaluate(q0).p_tip
+    e = np.cross(n, (0.0, 0.0, 1.0))
+    e /= np.linalg.norm(e)
+    planes = (PlaneSpec(tuple(tip0 - 0.01 * e), tuple(e)), PlaneSpec(tuple(tip0 + 0.01 * e), tuple(-e)))
+    variants = {
+        "no fixtures, compiled (the floor)": (FixtureSpec(), None),
+        "no fixtures, NumPy path": (FixtureSpec(), False),
+        "tip_in_lesion (6 rows)": (FixtureSpec(tip_in_lesion_m=3e-4), None),
+        "tip_in_lesion + body_in_lesion (6 + 9 rows)": (FixtureSpec(3e-4, BodySpec()), None),
+        "two planes (2 rows)": (FixtureSpec(planes=planes), None),
+    }
+    out: dict[str, np.ndarray] = {}
+    parts = {k: np.empty(n_steps) for k in ("rows", "project", "check")}
+    for name, (spec, compiled) in variants.items():
+        fx = build_fixtures(spec, robot, lesion, r, n)
+        ctrl = Controller(robot, r, n, sc.controller_settings(), compiled=compiled, fixtures=fx)
+        t = np.empty(n_steps)
+        q = q0.copy()
+        for i, target in enumerate(targets):
+            if name.startswith("tip_in_lesion (") and fx:
+                a = time.perf_counter()
+                fx[0].project(target)
+                b = time.perf_counter()
+                _, ctx = ctrl.build(q, q, None, target, dt)
+                c = time.perf_counter()
+                fx[0].rows(ctx)
+                d = time.perf_counter()
+                fx[0].excess_m(q, ctx.state.p_tip)
+                parts["project"][i], parts["rows"][i], parts["check"][i] = b - a, d - c, time.perf_counter() - d
+            a = time.perf_counter()
+            res = ctrl.step(q, target, dt)
+            t[i] = time.perf_counter() - a
+            if not res.ok:
+                raise RuntimeError(f"{name}: step {i} held: {res.message}")
+            q = res.q_next
+        out[f"whole step, {name}"] = t * 1e6
+    out["tip_in_lesion: its rows (nearest walls + facet neighbours)"] = parts["rows"] * 1e6
+    out["tip_in_lesion: the target's projection"] = parts["project"] * 1e6
+    out["tip_in_lesion: the post-solve check (one query)"] = parts["check"] * 1e6
     return out
 
 
@@ -243,8 +311,21 @@ def main() -> None:
         "--peers", action="store_true", help="also run mink's and pink's step alongside (the [bench] extra)"
     )
     ap.add_argument("--block", type=int, default=200, help="steps per block when alternating with --peers")
+    ap.add_argument(
+        "--fixtures", action="store_true", help="time the step with virtual fixtures on the irregular lesion's raster"
+    )
     args = ap.parse_args()
     t = time.perf_counter()
+    if args.fixtures:
+        figures = measure_fixtures(args.steps)
+        print(
+            f"control step with virtual fixtures over {args.steps} steps of the irregular lesion's raster "
+            f"({platform.python_version()}, {platform.machine()}; measured in {time.perf_counter() - t:.1f} s)"
+        )
+        print(f"{'stage':<62} {'median µs':>10} {'p99 µs':>10} {'max µs':>10}")
+        for name, v in figures.items():
+            print(_row(name, v, 62))
+        return
     figures = measure(args.steps)
     print(
         f"control step latency over {args.steps} steps of the seed scenario ({platform.python_version()}, "

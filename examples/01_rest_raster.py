@@ -7,8 +7,10 @@ Against a running ``workstation serve`` (API on http://127.0.0.1:8000 by default
 The raster is built from the anatomy: parallel lines across the lesion-boundary path's patch
 (in the plane of its two principal directions), each point projected onto the lesion
 ellipsoid (``Anatomy.project_to_lesion``), run back and forth (boustrophedon). Progress comes
-from ``GET /api/v1/paths/{id}`` until the path is done; the lease is released at the end (also
-on Ctrl-C or an error). Units: metres, m/s.
+from ``GET /api/v1/paths/{id}`` until the path is done; the lease's ``lease_id`` goes with every
+command (``X-Lease-Id``), a heartbeat every 0.2 s keeps the deadman alive while motion is enabled
+(reads do not count), and the lease is released at the end (also on Ctrl-C or an error).
+Units: metres, m/s.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import argparse
 import json
 import os
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -61,6 +64,23 @@ class Client:
         self.base = url.rstrip("/") + "/api/v1"
         self.headers = {"Authorization": f"Bearer {token}", "X-Client-Id": client_id}
 
+    def take(self) -> str:
+        """Take the lease; its ``lease_id`` goes with every later call. Returns the holder's name."""
+        out = self("POST", "/control")
+        self.headers["X-Lease-Id"] = out["lease_id"]
+        return str(out["holder"])
+
+    def heartbeats(self, every_s: float = 0.2) -> threading.Event:
+        """Send ``POST /control/heartbeat`` every ``every_s`` from a thread until the returned event is set."""
+        stop = threading.Event()
+
+        def beat() -> None:
+            while not stop.wait(every_s):
+                self("POST", "/control/heartbeat")
+
+        threading.Thread(target=beat, name="heartbeat", daemon=True).start()
+        return stop
+
     def __call__(self, method: str, path: str, body: Any = None) -> Any:
         data = None if body is None else json.dumps(body).encode()
         req = urllib.request.Request(
@@ -82,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     api = Client(args.url, load_or_create_token().token)
     points = raster_over_lesion()
     print(f"raster: {len(points)} points on the lesion surface")
-    print("control:", api("POST", "/control")["holder"])
+    print("control:", api.take())
+    beating = api.heartbeats()
     try:
         api("POST", "/disable")
         entry = api("PUT", "/entry", {"name": args.hole})
@@ -105,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(0.5)
         print(f"{st['state']}; largest RCM distance seen {worst_rcm * 1000:.3f} mm (ε {s['eps_m'] * 1000:.2f} mm)")
     finally:
+        beating.set()
         api("DELETE", "/control")
         print("control released")
     return 0 if st["state"] == "done" else 1

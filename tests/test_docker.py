@@ -1,6 +1,6 @@
 """docker/: no Docker engine runs here, so check what can be checked — the compose file's
-`workstation` commands are valid invocations of this CLI, its ports stay on loopback, and the
-image installs exactly as the README says."""
+`workstation` commands are valid invocations of this CLI, its ports stay on loopback, the image
+binds loopback unless told, and it installs exactly as the README says."""
 
 from __future__ import annotations
 
@@ -53,3 +53,16 @@ def test_the_image_installs_like_the_readme() -> None:
     dockerfile = (ROOT / "docker" / "Dockerfile").read_text()
     assert f"RUN {install}\n" in dockerfile
     assert re.search(r'^CMD \["workstation", "serve"', dockerfile, re.M)
+
+
+def test_the_image_binds_loopback_unless_told_and_compose_tells_it() -> None:
+    dockerfile = (ROOT / "docker" / "Dockerfile").read_text()
+    cmd = re.search(r"^CMD (\[.*\])$", dockerfile, re.M)
+    assert cmd is not None
+    args = build_parser().parse_args(yaml.safe_load(cmd.group(1))[1:])
+    assert (args.host, args.api_host) == ("127.0.0.1", "127.0.0.1")
+    serve = next(c for c in _workstation_commands() if c[1] == "serve")
+    told = build_parser().parse_args(serve[1:])
+    assert (told.host, told.api_host) == ("0.0.0.0", "0.0.0.0")  # inside the container, behind loopback ports
+    env = COMPOSE["services"]["workstation"]["environment"]
+    assert env["WORKSTATION_TOKEN"] == "${WORKSTATION_TOKEN:-}"

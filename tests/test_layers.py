@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_the_import_contract_holds() -> None:
     """``lint-imports``: the layers (core < kinematics < control | hardware < service < recording
-    < scene | api < headless | peers < app), peers on the wire protocols only, and no mesh or web
+    < scene | api < headless | peers < studies < app), peers on the wire protocols only, and no mesh or web
     library in the control process's packages."""
     exe = shutil.which("lint-imports") or str(Path(sys.executable).with_name("lint-imports"))
     if not Path(exe).exists():
@@ -49,6 +49,7 @@ PACKAGES = (
     "api",
     "headless",
     "peers",
+    "studies",
     "app",
 )
 

@@ -10,7 +10,9 @@
 
   fetch("/api/v1/health").then((r) => r.json()).then((h) => {
     if (h.scene_port) {
-      $("scene-link").href = `${location.protocol}//${location.hostname}:${h.scene_port}`;
+      // the 3D page needs the same token to control (its own port: another origin, so by URL)
+      const query = token ? `/?token=${encodeURIComponent(token)}` : "/";
+      $("scene-link").href = `${location.protocol}//${location.hostname}:${h.scene_port}${query}`;
     } else {
       $("scene-link").replaceWith(document.createTextNode("3D view: not served"));
     }

@@ -1,14 +1,18 @@
 """A live API for the tests: a real ``ControlService`` loop and uvicorn on a free loopback port.
 
 One service + server per test module (docking is cached per process, so only the first pays
-the IK). ``Live.call`` speaks HTTP over the socket with the standard library only.
+the IK). ``Live.call`` speaks HTTP over the socket with the standard library only; it keeps the
+``lease_id`` each client label got from ``POST /control`` and sends it as ``X-Lease-Id``.
+``Live.keep_alive`` sends the holder's heartbeats from a thread (the deadman wants one every 0.5 s).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import threading
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
@@ -32,6 +36,8 @@ class Reply:
 class Live:
     service: ControlService
     server: ApiServer
+    #: The lease id each client label holds (from POST /control), sent as X-Lease-Id.
+    leases: dict[str | None, str] = field(default_factory=dict)
 
     @property
     def url(self) -> str:
@@ -46,10 +52,13 @@ class Live:
         raw: str | None = None,
         token: str | None = TOKEN,
         client: str | None = None,
+        lease: str | None = None,
     ) -> Reply:
         """``method`` on ``/api/v1{path}`` (the page, static files and docs as they are).
 
         ``raw`` sends that text as the JSON body (e.g. NaN, which ``json.dumps`` would also write).
+        ``client`` is the X-Client-Id label; ``lease`` the X-Lease-Id (default: the one this label
+        got from POST /control, remembered here).
         """
         import urllib.error
         import urllib.request
@@ -60,6 +69,9 @@ class Live:
             headers["Authorization"] = f"Bearer {token}"
         if client is not None:
             headers["X-Client-Id"] = client
+        lease = lease if lease is not None else self.leases.get(client)
+        if lease is not None:
+            headers["X-Lease-Id"] = lease
         bare = path == "/" or path.startswith(("/static/", "/openapi", "/docs"))
         url = self.url + ("" if bare else "/api/v1") + path
         req = urllib.request.Request(url, data=data, method=method, headers=headers)
@@ -74,10 +86,30 @@ class Live:
             parsed: Any = json.loads(text)
         except ValueError:
             parsed = text
+        if path == "/control" and method == "POST" and status == 200 and parsed.get("lease_id"):
+            self.leases[client] = parsed["lease_id"]
         return Reply(status, parsed, hdrs)
+
+    @contextlib.contextmanager
+    def keep_alive(self, client: str | None, every_s: float = 0.15) -> Iterator[None]:
+        """POST /control/heartbeat as ``client`` every ``every_s`` while the block runs."""
+        stop = threading.Event()
+
+        def beat() -> None:
+            while not stop.wait(every_s):
+                self.call("POST", "/control/heartbeat", client=client)
+
+        thread = threading.Thread(target=beat, daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join(5.0)
 
     def reset(self) -> None:
         """Back to a neutral state: no holder, e-stop clear, motion disabled."""
+        self.leases.clear()
         svc = self.service
         if svc.holder is not None:
             svc.client_disconnected(svc.holder)

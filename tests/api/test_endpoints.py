@@ -1,5 +1,6 @@
-"""Each endpoint over a real socket: auth, the shared lease (409 naming the holder, timeout),
-modes, entries, config, paths followed by the simulated robot, and bad input → 422."""
+"""Each endpoint over a real socket: auth, the single lease (own lease ids, 409 naming the holder,
+timeout), modes, entries, config, paths followed by the simulated robot, and bad input → 422.
+The deadman's REST rules have their own tests (tests/safety/test_deadman_rest.py)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from tests.api.conftest import LEASE_TIMEOUT_S, Live
+from tests.support.browser import holder_kept_alive
 
 A = "alice"
 B = "bob"
@@ -25,10 +27,12 @@ def _side(api: Live) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.asarray(s.model_tip_m), u, v
 
 
-def _take(api: Live, who: str = A) -> None:
+def _take(api: Live, who: str = A) -> str:
+    """Take the lease as ``who``; returns the holder name (``rest:<who>#N``)."""
     r = api.call("POST", "/control", client=who)
     assert r.status == 200, r.body
-    assert r.body["holder"] == f"rest:{who}"
+    assert r.body["holder"].startswith(f"rest:{who}#") and r.body["lease_id"]
+    return str(r.body["holder"])
 
 
 # ------------------------------------------------------------------ auth ----------------------
@@ -41,6 +45,7 @@ def _take(api: Live, who: str = A) -> None:
         ("GET", "/paths/1"),
         ("DELETE", "/paths/1"),
         ("POST", "/control"),
+        ("POST", "/control/heartbeat"),
         ("DELETE", "/control"),
         ("POST", "/enable"),
         ("POST", "/disable"),
@@ -50,6 +55,11 @@ def _take(api: Live, who: str = A) -> None:
         ("PUT", "/entry"),
         ("GET", "/config"),
         ("PATCH", "/config"),
+        ("GET", "/fixtures"),
+        ("PUT", "/fixtures"),
+        ("DELETE", "/fixtures"),
+        ("POST", "/fixtures/planes"),
+        ("DELETE", "/fixtures/planes/0"),
     ],
 )
 def test_every_route_but_health_needs_the_token(api: Live, method: str, path: str) -> None:
@@ -81,12 +91,15 @@ def test_state_is_the_snapshot(api: Live) -> None:
 
 
 # ------------------------------------------------------------------ the lease ------------------
-def test_lease_is_shared_and_409_names_the_holder(api: Live) -> None:
-    _take(api, A)
-    assert api.call("POST", "/control", client=A).status == 200  # idempotent for the holder
+def test_lease_is_single_and_409_names_the_holder(api: Live) -> None:
+    holder = _take(api, A)
+    lease = api.leases[A]
+    r = api.call("POST", "/control", client=A)  # idempotent for the holder: the same lease
+    assert r.status == 200 and r.body["lease_id"] == lease and r.body["holder"] == holder
     tip, u, _ = _side(api)
     for method, path, body in [
         ("POST", "/control", None),
+        ("POST", "/control/heartbeat", None),
         ("PUT", "/target", {"position_m": (tip + 0.001 * u).tolist()}),
         ("POST", "/paths", {"points_m": [tip.tolist(), (tip + 0.001 * u).tolist()]}),
         ("POST", "/enable", None),
@@ -98,34 +111,53 @@ def test_lease_is_shared_and_409_names_the_holder(api: Live) -> None:
     ]:
         r = api.call(method, path, body, client=B)
         assert r.status == 409, (method, path, r.body)
-        assert r.body["holder"] == f"rest:{A}" and "rest:alice" in (r.body["detail"] + r.body["holder"])
+        assert r.body["holder"] == holder and "lease_id" not in r.body
+    # the same label without the lease id is another client
+    r = api.call("PUT", "/target", {"position_m": (tip + 0.001 * u).tolist()}, client=A, lease="x" * 24)
+    assert r.status == 409 and r.body["holder"] == holder and "X-Lease-Id" in r.body["detail"]
     # the browser's lease is the same one: a browser holder blocks REST, named in the 409
     assert api.call("DELETE", "/control", client=A).status == 200
     api.service.take_control("client 7")
     r = api.call("POST", "/control")
     assert r.status == 409 and r.body["holder"] == "client 7"
     api.service.release_control("client 7")
-    # anyone authenticated may press the e-stop
+    # anyone authenticated may press the e-stop; only the holder resets it
     _take(api, A)
     r = api.call("POST", "/estop", client=B)
     assert r.status == 200 and r.body["estop"] and r.body["mode"] == "estop"
     assert api.service.estop_by == "rest:bob"
     r = api.call("POST", "/enable", client=A)
     assert r.status == 409 and "e-stop" in r.body["detail"]
+    assert api.call("POST", "/estop/reset", client=B).status == 409
+    assert api.service.snapshot().estop
     r = api.call("POST", "/estop/reset", client=A)
     assert r.status == 200 and not r.body["estop"] and r.body["mode"] == "disabled"
 
 
+def test_two_rest_clients_never_share_a_lease(api: Live) -> None:
+    first = api.call("POST", "/control")  # no X-Client-Id: once every client shared "rest"
+    assert first.status == 200 and first.body["holder"].startswith("rest#")
+    second = api.call("POST", "/control", lease="y" * 24)  # another anonymous client
+    assert second.status == 409 and second.body["holder"] == first.body["holder"]
+    assert api.call("POST", "/enable", lease=first.body["lease_id"]).status == 200
+    assert api.call("DELETE", "/control", lease=first.body["lease_id"]).status == 200
+    again = api.call("POST", "/control")
+    assert again.status == 200 and again.body["lease_id"] != first.body["lease_id"]
+    assert again.body["holder"] != first.body["holder"]
+    assert api.call("POST", "/enable", lease=first.body["lease_id"]).status == 409  # the old id is dead
+
+
 def test_lease_lapses_when_its_rest_holder_goes_quiet(api: Live) -> None:
-    _take(api, A)
+    holder = _take(api, A)
     r = api.call("POST", "/enable", client=A)
     assert r.status == 200 and r.body["enabled"]
     tip, u, _ = _side(api)
     assert api.call("PUT", "/target", {"position_m": (tip + 0.002 * u).tolist()}, client=A).status == 200
-    # requests keep it alive ...
-    for _ in range(4):
-        time.sleep(LEASE_TIMEOUT_S / 3)
-        assert api.call("GET", "/state", client=A).body["holder"] == f"rest:{A}"
+    # heartbeats keep it alive; reads do not count ...
+    with api.keep_alive(A):
+        for _ in range(4):
+            time.sleep(LEASE_TIMEOUT_S / 3)
+            assert api.call("GET", "/state", client=A).body["holder"] == holder
     # ... silence for longer than the timeout releases it and stops motion
     t0 = time.monotonic()
     while api.service.holder is not None and time.monotonic() - t0 < LEASE_TIMEOUT_S + 2.0:
@@ -204,12 +236,13 @@ def test_target_moves_the_tip_with_the_rcm_held(api: Live) -> None:
     r = api.call("PUT", "/target", {"position_m": goal.tolist()}, client=A)
     assert r.status == 200 and np.allclose(r.body["position_m"], goal)
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 3.0:
-        s = api.call("GET", "/state", client=A).body
-        assert s["rcm_distance_m"] <= s["eps_m"] + 1e-9
-        if np.linalg.norm(np.asarray(s["tip_m"]) - goal) < 2e-4:
-            break
-        time.sleep(0.05)
+    with api.keep_alive(A):
+        while time.monotonic() - t0 < 3.0:
+            s = api.call("GET", "/state", client=A).body
+            assert s["rcm_distance_m"] <= s["eps_m"] + 1e-9
+            if np.linalg.norm(np.asarray(s["tip_m"]) - goal) < 2e-4:
+                break
+            time.sleep(0.05)
     assert np.linalg.norm(np.asarray(s["tip_m"]) - goal) < 2e-4, s
 
 
@@ -226,17 +259,18 @@ def test_path_through_rest_is_followed_by_the_simulated_robot(api: Live) -> None
     assert r.body["state"] == "approaching" and r.body["length_m"] == pytest.approx(0.016)
     errors, rcm, seen, indices = [], [], set(), []
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 6.0:
-        st = api.call("GET", f"/paths/{pid}", client=A).body
-        s = api.call("GET", "/state", client=A).body
-        seen.add(st["state"])
-        indices.append(st["index"])
-        if st["state"] == "running":
-            errors.append(s["tip_error_m"])
-            rcm.append(s["rcm_distance_m"])
-        if st["state"] == "done":
-            break
-        time.sleep(0.04)
+    with api.keep_alive(A):
+        while time.monotonic() - t0 < 6.0:
+            st = api.call("GET", f"/paths/{pid}", client=A).body
+            s = api.call("GET", "/state", client=A).body
+            seen.add(st["state"])
+            indices.append(st["index"])
+            if st["state"] == "running":
+                errors.append(s["tip_error_m"])
+                rcm.append(s["rcm_distance_m"])
+            if st["state"] == "done":
+                break
+            time.sleep(0.04)
     assert st["state"] == "done" and st["fraction"] == 1.0, st
     assert {"running", "done"} <= seen and len(errors) > 20
     assert np.all(np.diff(indices) >= 0) and indices[-1] == 3
@@ -253,7 +287,8 @@ def test_delete_path_cancels_and_holds(api: Live) -> None:
     tip, u, _ = _side(api)
     pts = [(tip + 0.001 * u).tolist(), (tip + 0.004 * u).tolist()]
     pid = api.call("POST", "/paths", {"points_m": pts, "speed_m_s": 0.002}, client=A).body["id"]
-    time.sleep(0.6)
+    with api.keep_alive(A):
+        time.sleep(0.6)
     r = api.call("DELETE", f"/paths/{pid}", client=A)
     assert r.status == 200 and r.body["state"] == "stopped" and 0.0 <= r.body["fraction"] < 1.0
     ref = np.asarray(api.call("GET", "/state", client=A).body["reference_m"])
@@ -298,20 +333,23 @@ def test_bad_input_is_422_naming_the_field_and_nothing_moves(api: Live) -> None:
         ("POST", "/paths", {"points_m": [ok, near], "closed": "yes"}, "body.closed"),
         ("POST", "/paths", {"points_m": [ok, near], "loop": True}, "body.loop"),
     ]
-    for method, path, body, field in cases:
-        if isinstance(body, str):
-            r = api.call(method, path, raw=body, client=A)
-        else:
-            r = api.call(method, path, body, client=A)
-        assert r.status == 422, (path, body if not isinstance(body, list) else "...", r.status, r.body)
-        assert r.body["field"] == field and field in r.body["detail"], (field, r.body)
-    r = api.call("PUT", "/target", {"position_m": far}, client=A)
-    assert "beyond the tool's reach" in r.body["detail"]
-    r = api.call("POST", "/paths", {"points_m": [ok, near], "speed_m_s": 0.05}, client=A)
-    assert "tip speed limit" in r.body["detail"]
-    assert api.call("GET", "/state", client=A, token=None).status == 401
-    r = api.call("GET", "/state", client="not ok!")
-    assert r.status == 422 and r.body["field"] == "header.X-Client-Id"
-    time.sleep(0.05)
-    s = api.service.snapshot()
+    with api.keep_alive(A), holder_kept_alive(api.service):  # the deadman's beats unhurried by HTTP
+        for method, path, body, field in cases:
+            if isinstance(body, str):
+                r = api.call(method, path, raw=body, client=A)
+            else:
+                r = api.call(method, path, body, client=A)
+            assert r.status == 422, (path, body if not isinstance(body, list) else "...", r.status, r.body)
+            assert r.body["field"] == field and field in r.body["detail"], (field, r.body)
+        r = api.call("PUT", "/target", {"position_m": far}, client=A)
+        assert "beyond the tool's reach" in r.body["detail"]
+        r = api.call("POST", "/paths", {"points_m": [ok, near], "speed_m_s": 0.05}, client=A)
+        assert "tip speed limit" in r.body["detail"]
+        assert api.call("GET", "/state", client=A, token=None).status == 401
+        r = api.call("GET", "/state", client="not ok!")
+        assert r.status == 422 and r.body["field"] == "header.X-Client-Id"
+        r = api.call("GET", "/state", lease="bad id!")
+        assert r.status == 422 and r.body["field"] == "header.X-Lease-Id"
+        time.sleep(0.05)
+        s = api.service.snapshot()
     assert s.mode == "idle" and np.linalg.norm(np.asarray(s.reference_m) - ref0) < 1e-9  # nothing moved

@@ -25,13 +25,18 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
                 item.add_marker(skip)
 
 
-@pytest.fixture(scope="package")
-def workstation() -> Iterator[Any]:
+def browser_workstation() -> Iterator[Any]:
+    """A simulated workstation at 125 Hz on a free loopback port, closed after the ``yield``."""
     from workstation.app.serve import start_workstation
 
     ws = start_workstation(host="127.0.0.1", port=free_port(), rate_hz=125.0)
     yield ws
     ws.close()
+
+
+@pytest.fixture(scope="package")
+def workstation() -> Iterator[Any]:
+    yield from browser_workstation()
 
 
 @pytest.fixture(scope="package")

@@ -4,23 +4,32 @@ released, disabled and un-latched for the other browser tests."""
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
 import pytest
 from viser import _messages as vm
 
-from tests.support.browser import click_button, open_viser_page, send, side_target, take_control_and_enable
+from tests.support.browser import (
+    click_button,
+    holder_kept_alive,
+    open_viser_page,
+    send,
+    side_target,
+    take_control_and_enable,
+)
 from tests.support.wait import wait_until
 from workstation.core.anatomy import DEFAULT_ANATOMY, ray_hit_lesion
 
 
 @pytest.fixture(scope="module")
 def page(browser_context: Any, workstation: Any) -> Any:
-    pg = open_viser_page(browser_context, f"http://127.0.0.1:{workstation.port}")
+    pg = open_viser_page(browser_context, workstation.control_url)
     svc = workstation.service
-    take_control_and_enable(pg, svc)
-    yield pg
+    with holder_kept_alive(svc):  # not the deadman's tests (test_gui_deadman.py)
+        take_control_and_enable(pg, svc)
+        yield pg
     holder = svc.holder
     if holder is not None:
         svc.disable(holder)
@@ -44,7 +53,16 @@ def test_a_click_on_the_lesion_places_the_target_there(page: Any, workstation: A
     )
     send(page, msg)
     svc = workstation.service
-    wait_until(lambda: float(np.linalg.norm(svc.snapshot().target_m - hit)) < 1e-9, 20, "the target at the hit", page)
+    # the target is where the ray meets the lesion wall the loop uses (its mesh, not the ideal ellipsoid)
+    wall = svc.lesion
+
+    def on_wall_and_ray() -> bool:
+        t = np.asarray(svc.snapshot().target_m)
+        off_ray = np.linalg.norm(np.cross(t - origin, direction / np.linalg.norm(direction)))
+        near = float(np.linalg.norm(t - hit)) < 1e-3 and float(off_ray) < 1e-9
+        return near and abs(float(wall.signed_distance(t[None])[0])) < 1e-7
+
+    wait_until(on_wall_and_ray, 20, "the target at the hit", page)
     assert svc.snapshot().mode in ("tracking", "idle", "hold")
 
 
@@ -66,11 +84,11 @@ def test_redock_while_enabled_asks_first_and_cancel_keeps_moving(page: Any, work
     hole = svc.snapshot().hole_index
     click_button(page, "Re-dock")
     page.get_by_role("button", name="Cancel", exact=True).wait_for(timeout=20_000)  # the confirmation
-    assert svc.snapshot().enabled  # nothing happened yet
+    assert svc.snapshot().enabled, svc.snapshot().stop_reason  # nothing happened yet
     click_button(page, "Cancel")
     page.get_by_role("button", name="Cancel", exact=True).wait_for(state="hidden", timeout=20_000)
     snap = svc.snapshot()
-    assert snap.enabled and snap.hole_index == hole
+    assert snap.enabled and snap.hole_index == hole, snap.stop_reason
 
 
 def test_the_live_plot_draws_and_moves(page: Any, workstation: Any) -> None:
@@ -98,11 +116,31 @@ def test_confirming_a_redock_disables_and_docks_into_the_chosen_hole(page: Any, 
     svc = workstation.service
     start = svc.snapshot().hole_index
     other = (start + 1) % len(svc.holes)
-    assert svc.snapshot().enabled
+    assert svc.snapshot().enabled, svc.snapshot().stop_reason
     page.get_by_label("Screw hole").click()  # viser's dropdown (a Mantine select)
     page.get_by_role("option", name=svc.holes[other].name, exact=True).click()
-    click_button(page, "Re-dock")
-    click_button(page, "Disable and re-dock")
+    for attempt in (1, 2):
+        seq = svc.snapshot().seq
+        click_button(page, "Re-dock")
+        try:
+            click_button(page, "Disable and re-dock")
+            break
+        except Exception as exc:  # no confirmation asked: was motion still enabled at the click?
+            stops = [x.stop_reason for x in svc.snapshots_since(seq) if not x.enabled]
+            s = svc.snapshot()
+            why = (
+                f"no confirmation asked ({type(exc).__name__}); enabled {s.enabled}, stop_reason "
+                f"{s.stop_reason!r}, first stop since the hole was chosen {stops[0] if stops else None!r}, "
+                f"hole {s.hole_index}, fault {s.fault!r}"
+            )
+            if s.enabled or attempt == 2 or s.hole_index == other:
+                raise AssertionError(why) from exc
+            # Motion stopped before the click (not this test's subject, reported): enable, try again.
+            warnings.warn(why, stacklevel=1)
+            holder = svc.holder
+            assert holder is not None
+            svc.enable(holder)
+            wait_until(lambda: svc.snapshot().enabled, 20, "motion enabled again", page)
     wait_until(lambda: not svc.snapshot().enabled, 20, "motion disabled", page)
     wait_until(lambda: svc.snapshot().hole_index == other, 60, "docked into the other hole", page)
     snap = svc.snapshot()

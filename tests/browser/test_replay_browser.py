@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.support.browser import ARTIFACTS, side_target
+from tests.support.browser import ARTIFACTS, holder_kept_alive, side_target
 from tests.support.net import free_port
 from tests.support.wait import wait_until
 
@@ -44,7 +44,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory, browser_context: Any) -> 
     gui = browser_context.new_page()
     gui.set_viewport_size({"width": 900, "height": 600})
     try:
-        gui.goto(f"http://127.0.0.1:{ws.port}")
+        gui.goto(ws.control_url)  # recording is for pages with the token
         gui.get_by_role("button", name="Record", exact=True).click(timeout=60_000)
         wait_until(
             lambda: ws.recordings.active is not None, 20, "the GUI's Record to start a recording", gui, poll_s=0.05
@@ -53,15 +53,16 @@ def recorded(tmp_path_factory: pytest.TempPathFactory, browser_context: Any) -> 
         assert rec["state"] == "recording" and rec["started_by"].startswith("client ")
         svc = ws.service
         svc.take_control("test")
-        svc.enable("test")
-        start = svc.snapshot()
-        target = side_target(start, 0.012)
-        svc.set_target("test", target)
-        wait_until(
-            lambda: float(np.linalg.norm(svc.snapshot().model_tip_m - target)) < 2e-4, 20, "the tip at the target"
-        )
-        svc.set_target("test", start.model_tip_m)
-        wait_until(lambda: svc.snapshot().t_s - start.t_s > 4.0, 20, "4 s of recording")
+        with holder_kept_alive(svc):  # the deadman: this test's holder beats from here
+            svc.enable("test")
+            start = svc.snapshot()
+            target = side_target(start, 0.012)
+            svc.set_target("test", target)
+            wait_until(
+                lambda: float(np.linalg.norm(svc.snapshot().model_tip_m - target)) < 2e-4, 20, "the tip at the target"
+            )
+            svc.set_target("test", start.model_tip_m)
+            wait_until(lambda: svc.snapshot().t_s - start.t_s > 4.0, 20, "4 s of recording")
         status = gui.locator("p", has_text="MB telemetry").first
         status.wait_for(timeout=20_000)
         assert rec["id"] in status.inner_text() and "MB telemetry" in status.inner_text()
@@ -203,7 +204,7 @@ def test_landing_page_shows_the_state_and_links(browser_context: Any, recorded: 
         wait_until(lambda: page.locator("#mode").inner_text() not in ("–", ""), 20, "the state", page, poll_s=0.05)
         assert page.locator("#estop").inner_text() == "clear"
         assert page.locator("#holder").inner_text() == (ws.service.holder or "nobody")
-        assert page.locator("#scene-link").get_attribute("href") == f"http://127.0.0.1:{ws.port}"
+        assert page.locator("#scene-link").get_attribute("href") == f"http://127.0.0.1:{ws.port}/?token={TOKEN}"
         assert page.locator("a[href='/docs']").count() >= 1
         wait_until(
             lambda: rec["id"] in page.locator("#recording-list").inner_text(), 20, "the recording", page, poll_s=0.05

@@ -17,7 +17,9 @@ from tests.support.browser import (
     ARTIFACTS,
     click_button,
     drag_gizmo,
+    holder_kept_alive,
     open_viser_page,
+    page_client_id,
     side_target,
     take_control_and_enable,
 )
@@ -26,12 +28,13 @@ from tests.support.wait import wait_until
 
 @pytest.fixture(scope="module")
 def url(workstation: Any) -> str:
-    return f"http://127.0.0.1:{workstation.port}"
+    return str(workstation.control_url)
 
 
 @pytest.fixture(scope="module")
-def page_a(browser_context: Any, url: str) -> Any:
-    return open_viser_page(browser_context, url)
+def page_a(browser_context: Any, url: str, workstation: Any) -> Any:
+    with holder_kept_alive(workstation.service):  # not the deadman's tests (test_gui_deadman.py)
+        yield open_viser_page(browser_context, url)
 
 
 def test_page_loads_and_renders_the_robot(page_a: Any) -> None:
@@ -57,7 +60,7 @@ def test_drag_moves_the_tip_while_the_rcm_holds(page_a: Any, workstation: Any) -
     start = svc.snapshot()
     target = side_target(start, 0.004)
     t_sent = time.monotonic()
-    drag_gizmo(page_a, target)
+    drag_gizmo(page_a, target, page_client_id(page_a, workstation.viewer))
 
     def reference_moved() -> bool:
         return float(np.linalg.norm(svc.snapshot().reference_m - start.reference_m)) > 1e-5
@@ -89,7 +92,8 @@ def test_estop_stops_motion(page_a: Any, workstation: Any) -> None:
     assert svc.holder is not None
     svc.update_settings(svc.holder, tip_speed_max_m_s=0.001)  # 8 mm take 8 s: time to press the button
     target = side_target(svc.snapshot(), -0.008)
-    drag_gizmo(page_a, target)
+    me = page_client_id(page_a, workstation.viewer)
+    drag_gizmo(page_a, target, me)
     wait_until(lambda: svc.snapshot().mode == "tracking", 20, "tracking")
     time.sleep(0.1)
     click_button(page_a, "E-STOP")
@@ -101,7 +105,7 @@ def test_estop_stops_motion(page_a: Any, workstation: Any) -> None:
     assert snap.mode == "estop" and not snap.enabled
     assert float(np.linalg.norm(snap.model_tip_m - target)) > 5e-4  # stopped short of the target
     page_a.get_by_text("E-STOP latched").wait_for(timeout=20_000)
-    drag_gizmo(page_a, target + 0.001)  # still latched: no motion
+    drag_gizmo(page_a, target + 0.001, me)  # still latched: no motion
     time.sleep(0.3)
     np.testing.assert_array_equal(svc.snapshot().q, q_stop)
 
@@ -113,7 +117,7 @@ def test_second_client_cannot_command(page_a: Any, browser_context: Any, url: st
     svc.update_settings(holder, tip_speed_max_m_s=0.02)
     click_button(page_a, "Reset e-stop")
     wait_until(lambda: not svc.snapshot().estop, 10, "the e-stop reset")
-    page_a.get_by_role("checkbox").first.check()
+    page_a.get_by_role("checkbox").first.click()  # not check(): the box shows the server's state, late
     wait_until(lambda: svc.snapshot().enabled, 20, "motion enabled")
     page_b = open_viser_page(browser_context, url)
     page_b.get_by_text(f"held by {holder}").wait_for(timeout=20_000)  # told who has control
@@ -121,7 +125,7 @@ def test_second_client_cannot_command(page_a: Any, browser_context: Any, url: st
     page_b.get_by_text("Refused").wait_for(timeout=20_000)
     assert svc.holder == holder
     before = svc.snapshot()
-    drag_gizmo(page_b, side_target(before, 0.003))
+    drag_gizmo(page_b, side_target(before, 0.003), page_client_id(page_b, workstation.viewer))
     time.sleep(0.4)
     after = svc.snapshot()
     np.testing.assert_array_equal(after.target_m, before.target_m)

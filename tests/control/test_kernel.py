@@ -218,3 +218,30 @@ def test_workstation_jit_0_selects_the_numpy_path(seed, monkeypatch: pytest.Monk
     assert not Controller(seed.robot, seed.r, seed.n, seed.settings).compiled
     monkeypatch.delenv("WORKSTATION_JIT")
     assert Controller(seed.robot, seed.r, seed.n, seed.settings).compiled
+
+
+def test_a_tool_with_a_mount_offset_runs_the_same_on_both_paths(seed) -> None:
+    """A pivot-calibrated tool (``ToolGeometry.mount_offset_m``): the kernel builds the NumPy path's
+    QP and steps with it, and it is the offset tool's QP (the shaft passes 1 mm from the nominal's)."""
+    from workstation.kinematics import RobotModel
+    from workstation.kinematics.coupled import ToolGeometry
+
+    robot = RobotModel(seed.robot.snake, ToolGeometry(mount_offset_m=(0.0008, -0.0006, 0.0003)))
+    q = seed.q
+    st = robot.state(q)
+    r = st.p_snakebase - seed.insertion_m * st.axis
+    assert seed.robot.rcm_distance(q, r) > 0.9e-3 and robot.rcm_distance(q, r) < 1e-12
+    ctrl_c = Controller(robot, r, seed.n, seed.settings, compiled=True)
+    ctrl_n = Controller(robot, r, seed.n, seed.settings, compiled=False)
+    assert ctrl_c.compiled
+    goal = st.p_tip + np.array([1e-3, -5e-4, 2e-4])
+    _assert_same_qp(_kernel_qp(ctrl_c, q, q, st.p_tip, True, goal, DT), _numpy_qp(ctrl_n, q, q, None, goal, DT))
+    qc = qn = q
+    for target in _seed_targets(seed, 100, DT):
+        target = target + (st.p_tip - seed.robot.evaluate(seed.q).p_tip)
+        rc, rn = ctrl_c.step(qc, target, DT), ctrl_n.step(qn, target, DT)
+        assert rc.status is rn.status is QpStatus.SOLVED, (rc.message, rn.message)
+        np.testing.assert_allclose(rc.q_next, rn.q_next, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(rc.tip_m, robot.evaluate(rc.q_next).p_tip, rtol=0, atol=1e-15)
+        assert robot.rcm_distance(rc.q_next, r) <= seed.settings.eps_m
+        qc, qn = rc.q_next, rn.q_next

@@ -87,18 +87,14 @@ def unique_endpoints(k: int) -> tuple[str, str, int]:
     return f"127.0.{10 + n // 250}.{2 + n % 250}", f"239.75.{os.getpid() % 200 + 20}.{k + 1}", 30000 + n * 7 % 9000
 
 
-def hardware_toml(host: str, group: str, port: int, node_id: int = 7) -> str:
-    """A config for both peers (timeouts generous for a busy shared machine)."""
+def hardware_toml(host: str, group: str, port: int, node_id: int = 7, arm: str = "", cable: str = "") -> str:
+    """A config for both peers on the shipped defaults: only the addresses, the bus, the four
+    required cable scaling factors and the drive's profile speed are set. ``arm`` and ``cable``
+    add lines to their tables (a test overrides only what it is about, and says why)."""
     return f"""
 [arm]
 host = "{host}"
-lookahead_time_s = 0.03
-gain = 1000
-connect_timeout_s = 5.0
-rt_priority = 30  # ur_rtde's receive threads under SCHED_FIFO: on time on a busy machine
-watchdog_min_hz = 2.0  # the robot-side watchdog at 500 ms: a busy test machine starves the idle keep-alive
-stale_periods = 10  # 20 ms at 500 Hz: RTDE gaps of 5 ms are common on a loaded 2-core test machine;
-                    # a killed peer is still seen at once (the connection closes)
+{arm}
 
 [cable]
 interface = "udp_multicast"
@@ -109,8 +105,7 @@ encoder_counts_per_rev = 512
 quadrature = 4
 gear_ratio = 24
 lead_m_per_rev = 0.001
-max_speed_m_s = 0.02
-tpdo_event_timer_ms = 4  # status every other control period at 500 Hz: the measured cable lags less
-status_timeout_s = 0.5
-heartbeat_timeout_s = 1.0
+max_speed_m_s = 0.02  # the drive's profile speed above the controller's cable limit (0.01 m/s): the QP's cable
+                      # targets are followed, not rate-limited by the drive (as docker/hardware-ursim.toml)
+{cable}
 """

@@ -225,6 +225,41 @@ def test_hold_halts_the_drive_where_it_is(make_peer, make_driver) -> None:
     wait_until(lambda: peer.position_counts == drv.to_counts(0.001), 1.0, "motion after the hold")
 
 
+class _StarvedSender:
+    """Stands in for the driver's stop event: the sender thread's waits last 5 s (a loaded machine
+    that does not schedule it), every other thread's are as asked; ``set()`` wakes them all."""
+
+    def __init__(self, event: threading.Event) -> None:
+        self._event = event
+
+    def wait(self, timeout: float | None = None) -> bool:
+        starved = threading.current_thread().name == "cable-tx"
+        return self._event.wait(5.0 if starved else timeout)
+
+    def set(self) -> None:
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+
+@pytest.mark.parametrize("cause", ["hold", "nan"])
+def test_a_halt_goes_out_at_once_even_when_the_sender_thread_is_starved(make_peer, make_driver, cause: str) -> None:
+    peer = make_peer()
+    drv = make_driver(max_speed_m_s=0.005)
+    drv.command(0.009)  # 1.8 s away
+    wait_until(lambda: peer.position_counts > drv.to_counts(0.0005), 1.0, "motion")
+    drv._stop = _StarvedSender(drv._stop)  # type: ignore[assignment]
+    time.sleep(0.02)  # the sender's current 1 ms wait ends; its next one lasts 5 s
+    if cause == "hold":
+        drv.hold()
+    else:
+        drv.command(math.nan)
+    at = peer.position_counts
+    time.sleep(0.3)  # 1.5 mm at the commanded speed if nothing halted it
+    assert peer.position_counts - at < drv.to_counts(0.0002), "the halt waited for the sender thread"
+
+
 # --------------------------------------------------------------------------------- faults
 @pytest.mark.parametrize("supports_csp", [True, False], ids=["csp", "pp"])
 def test_drive_fault_mid_move_shows_its_code_and_reset_recovers_without_a_jump(
@@ -261,7 +296,11 @@ def test_drive_fault_mid_move_shows_its_code_and_reset_recovers_without_a_jump(
 
 def test_silent_drive_is_a_fault_within_the_status_timeout_and_reset_recovers(make_peer, make_driver) -> None:
     peer = make_peer(initial_position_counts=-50)
-    drv = make_driver(status_timeout_s=0.2, tpdo_event_timer_ms=10)
+    # The unplugged drive hears no heartbeat either: its consumer timeout (default 250 ms, about as
+    # long as this silence) would quick-stop it after the reset; this test is about the status timeout.
+    drv = make_driver(
+        status_timeout_s=0.2, tpdo_event_timer_ms=10, master_heartbeat_ms=250, drive_heartbeat_timeout_ms=750
+    )
     drv.command(0.001)
     wait_until(lambda: peer.position_counts == drv.to_counts(0.001), 1.0, "the first move")
     peer.set_silent(True)  # unplugged: the drive keeps its state
@@ -277,7 +316,12 @@ def test_silent_drive_is_a_fault_within_the_status_timeout_and_reset_recovers(ma
     assert drv.state().link is LinkState.READY, drv.state().fault
     assert drv.offset_counts == -50
     drv.command(0.002)
-    wait_until(lambda: peer.position_counts == drv.to_counts(0.002), 1.0, "motion after reset")
+    wait_until(
+        lambda: peer.position_counts == drv.to_counts(0.002),
+        1.0,
+        "motion after reset",
+        state=lambda: (peer.position_counts, drv.to_counts(0.002), drv.state(), drv.sent_targets, peer.stats()),
+    )
 
 
 def test_closed_drive_bus_is_a_fault_and_reset_without_the_drive_stays_fault(make_peer, make_driver) -> None:

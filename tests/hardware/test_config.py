@@ -55,7 +55,8 @@ def test_a_good_file_builds_both_driver_configs(tmp_path: Path) -> None:
         (GOOD.replace("encoder_counts_per_rev = 512", ""), r"\[cable\] missing key 'encoder_counts_per_rev'"),
         (GOOD.replace("node_id = 3", "node_id = 3\nmax_position_m = 0.02"), r"\[cable\] .*max_position_m must be ≤"),
         (GOOD.replace("gain = 500", "q_tolerance_rad = 0.5"), r"\[arm\] q_tolerance_rad must be in \(0, 0.05\]"),
-        (GOOD.replace("gain = 500", "stale_periods = 1000"), r"\[arm\] stale_periods must be an integer in 1..62"),
+        (GOOD.replace("gain = 500", "lost_after_s = 1.0"), r"\[arm\] lost_after_s must be in \(0.016, 0.1\] s"),
+        (GOOD.replace("gain = 500", "stale_periods = 10"), r"\[arm\] 'stale_periods' is gone: use lost_after_s"),
         (GOOD.replace("gain = 500", "watchdog_min_hz = 0.01"), r"\[arm\] watchdog_min_hz must be in \[2"),
     ],
 )
@@ -68,7 +69,7 @@ def test_bad_files_are_refused_naming_the_place(tmp_path: Path, text: str, messa
     ("change", "line"),
     [
         (("lead_m_per_rev = 0.0005", ""), "[cable] missing key 'lead_m_per_rev'"),
-        (("gain = 500", "stale_periods = 1000"), "[arm] stale_periods must be an integer in 1..62"),
+        (("gain = 500", "lost_after_s = 1.0"), "[arm] lost_after_s must be in (0.016, 0.1] s"),
     ],
 )
 def test_serve_exits_2_with_one_line_naming_the_key(tmp_path: Path, change: tuple[str, str], line: str) -> None:

@@ -18,7 +18,7 @@ import pytest
 
 from tests.support.wait import stays_false, wait_until
 from workstation.hardware.base import ArmState, LinkState
-from workstation.hardware.ur_arm import UrRtdeArm, enable_refusal
+from workstation.hardware.ur_arm import CLOSE_TIMEOUT_S, UrRtdeArm, enable_refusal
 from workstation.hardware.ur_arm_config import UrArmConfig
 
 # The tests run on shared, often overloaded machines, where a normal-priority thread can stall
@@ -26,7 +26,7 @@ from workstation.hardware.ur_arm_config import UrArmConfig
 # the tests that are not about timing use a tolerant staleness bound and a slow robot watchdog,
 # so that what they check is not masked by the machine's stalls. The timing tests (peer killed,
 # silent peer, watchdog) set the bounds they check explicitly.
-TOLERANT: dict[str, Any] = {"rt_priority": 10, "stale_periods": 50, "watchdog_min_hz": 2.0}
+TOLERANT: dict[str, Any] = {"rt_priority": 10, "lost_after_s": 0.1, "watchdog_min_hz": 2.0}
 Q0 = (0.1, -1.4, 1.3, -1.2, -1.5, 0.2)
 Q0_ARG = ",".join(map(str, Q0))
 
@@ -83,14 +83,16 @@ def arms() -> Any:
         ("gain", 3000),
         ("watchdog_min_hz", 0.0),
         ("watchdog_min_hz", 1000.0),
-        ("stale_periods", 0),
-        ("stale_periods", 1.5),
+        ("lost_after_s", 0.0),
+        ("lost_after_s", 0.004),  # 2 periods at 500 Hz: every late package would be a fault
+        ("lost_after_s", math.nan),
+        ("lost_after_s", True),
         ("connect_timeout_s", 0.0),
         ("connect_timeout_s", math.inf),
         ("q_tolerance_rad", -0.1),
         ("q_tolerance_rad", math.nan),
         ("q_tolerance_rad", 0.06),  # above the physical bound: the first-target guard would be off
-        ("stale_periods", 251),  # 0.502 s at 500 Hz: the stale check would be off
+        ("lost_after_s", 0.11),  # above the physical bound: the arm would move unseen for too long
         ("watchdog_min_hz", 1.0),  # 1 s without input before the robot stops
         ("connect_timeout_s", 120.0),
     ],
@@ -104,7 +106,7 @@ def test_config_rejects_bad_values_naming_the_field(field: str, value: Any) -> N
 def test_config_defaults_are_valid() -> None:
     cfg = UrArmConfig(host="127.0.0.1")
     assert cfg.period_s == pytest.approx(0.002)
-    assert cfg.lookahead_time_s == 0.1 and cfg.gain == 300 and cfg.stale_periods == 2
+    assert cfg.lookahead_time_s == 0.1 and cfg.gain == 300 and cfg.lost_after_s == 0.05
     assert UrArmConfig(host="h", rate_hz=125).period_s == pytest.approx(0.008)
 
 
@@ -267,25 +269,46 @@ def test_peer_killed_mid_motion_is_noticed_within_two_periods(ur_peers: Any, arm
     assert reason is not None and reason.startswith("arm fault")
 
 
-def test_a_silent_peer_faults_after_stale_periods(ur_peers: Any, arms: Any) -> None:
-    """Deterministic form of the kill check: no package for > stale_periods periods → FAULT.
-
-    SIGSTOP keeps the peer's sockets open (no FIN, as with a pulled cable)."""
+def test_a_late_stream_is_counted_and_a_silent_one_is_lost(ur_peers: Any, arms: Any) -> None:
+    """Late vs lost, judged by time: the peer paused (SIGSTOP keeps its sockets open, as a pulled
+    cable would) for 40 ms is *late* (counted, the largest gap shown, no fault); paused beyond
+    ``lost_after_s`` it is *lost* (FAULT) as soon as the bound has passed."""
     peer = ur_peers("--q0", Q0_ARG)
-    arm = arms(peer.host, stale_periods=2)
+    arm = arms(peer.host, lost_after_s=0.1)
     arm.connect()
-    # precondition, not the check: on a loaded test machine a 2-period gap can occur on its own
+    # precondition, not the check: on a loaded test machine a 100 ms gap can occur on its own
     for _ in range(5):
         if arm.state().link == LinkState.READY:
             break
         arm.reset()
     assert arm.state().link == LinkState.READY, arm.state().fault
-    peer.proc.send_signal(signal.SIGSTOP)  # the peer stops sending but keeps its sockets open
+    late0 = arm.state().late
+
+    def pause(seconds: float) -> None:
+        peer.proc.send_signal(signal.SIGSTOP)
+        try:
+            wait_until(lambda: _proc_state(peer.proc.pid) == "T", 2.0, "the peer stopped (SIGSTOP)", poll_s=0.0005)
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                arm.state()
+        finally:
+            peer.proc.send_signal(signal.SIGCONT)
+
+    # 40 ms (< lost_after_s): a receiver running behind on a loaded machine reads the packages
+    # already queued during the first part of the pause, so only half of it must show as the gap.
+    pause(0.04)
+    wait_until(lambda: arm.state().age_s() < 0.01, 5.0, "the stream back", state=lambda: arm.state())
+    s = arm.state()
+    assert s.link == LinkState.READY, s.fault  # late is no fault
+    assert s.late > late0 and s.gap_max_s >= 0.02, (s.late, s.gap_max_s)
+    peer.proc.send_signal(signal.SIGSTOP)  # now for good: lost
     try:
         wait_until(lambda: _proc_state(peer.proc.pid) == "T", 2.0, "the peer stopped (SIGSTOP)", poll_s=0.0005)
         arm.state()  # take in whatever was in flight (loopback: already delivered)
         last = arm.state().stamp_s  # estimated arrival of the last package [s]
-        while time.monotonic() < last + 2 * arm.config.period_s + 1e-4:
+        while time.monotonic() < last + arm.config.lost_after_s - 0.005:
+            assert arm.state().link == LinkState.READY, arm.state().fault  # silent, not yet lost
+        while time.monotonic() < last + arm.config.lost_after_s + 1e-4:
             pass
         s = arm.state()
         assert s.link == LinkState.FAULT, s
@@ -413,6 +436,32 @@ def test_reset_after_the_peer_restarts_reconnects(ur_peers: Any, arms: Any) -> N
     assert peer2.stats()["servoj_packets"] == 20
 
 
+def test_reset_after_a_silent_link_reconnects_again_and_again(ur_peers: Any, arms: Any) -> None:
+    """A peer paused past ``lost_after_s`` keeps its sockets open, so ur_rtde's receive threads
+    are still reading them when the driver declares the link lost. Each reset must stop those
+    threads before reconnecting the same interfaces: the link is READY again and streams."""
+    peer = ur_peers("--q0", Q0_ARG)
+    arm = arms(peer.host, lost_after_s=0.1)
+    arm.connect()
+    assert arm.state().link == LinkState.READY, arm.state().fault
+    period = arm.config.period_s
+    for _ in range(4):
+        peer.proc.send_signal(signal.SIGSTOP)
+        try:
+            wait_until(lambda: arm.state().link == LinkState.FAULT, 3.0, "the silent link lost", poll_s=0.001)
+        finally:
+            peer.proc.send_signal(signal.SIGCONT)
+        for _ in range(3):  # a loaded machine may lose a fresh link once more
+            arm.reset()
+            if arm.state().link == LinkState.READY:
+                break
+        s = arm.state()
+        assert s.link == LinkState.READY, s.fault
+        before = peer.stats()["servoj_packets"]
+        stream(arm, sine_targets(s.q_rad, 10, period), period)
+        assert peer.stats()["servoj_packets"] - before == 10
+
+
 def test_command_refuses_nan_and_wrong_shape_sending_nothing(ur_peers: Any, arms: Any) -> None:
     peer = ur_peers("--q0", Q0_ARG)
     arm = arms(peer.host)
@@ -498,3 +547,22 @@ def test_hold_stops_servoing_and_streaming_resumes(ur_peers: Any, arms: Any) -> 
     stream(arm, sine_targets(q_held, 20, period, amp=0.01), period)
     assert arm.state().link == LinkState.MOVING, arm.state().fault
     assert peer.stats()["servoj_packets"] == len(targets) + 20 == arm.commands_sent
+
+
+def test_close_returns_when_the_controller_stopped_answering(ur_peers: Any, arms: Any) -> None:
+    """A controller that stops answering on an open socket (SIGSTOP: no FIN) never acknowledges
+    servoStop: close still returns (bounded by CLOSE_TIMEOUT_S) and the links are dropped."""
+    peer = ur_peers("--q0", Q0_ARG)
+    arm = arms(peer.host)
+    arm.connect()
+    assert arm.state().link == LinkState.READY, arm.state().fault
+    peer.proc.send_signal(signal.SIGSTOP)
+    try:
+        wait_until(lambda: _proc_state(peer.proc.pid) == "T", 2.0, "the peer stopped (SIGSTOP)")
+        t0 = time.monotonic()
+        arm.close()
+        took = time.monotonic() - t0
+        assert took < CLOSE_TIMEOUT_S + 3.0, took
+        assert arm.state().link == LinkState.DISCONNECTED
+    finally:
+        peer.proc.send_signal(signal.SIGCONT)

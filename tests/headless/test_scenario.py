@@ -111,6 +111,9 @@ CASES = [
     ("bad sides override", _set("controller", {"polygon_sides": 2}), r"^controller\.polygon_sides: "),
     ("unknown controller field", _set("controller", {"eps": 0.001}), r"^controller\.eps: unknown field"),
     ("insertion too deep", _set("entry.insertion_m", 0.5), r"^entry\.insertion_m: "),
+    ("two pivot poses", _set("entry.pivot_poses", 2), r"^entry\.pivot_poses: .*at least 3"),
+    ("pivot tilt too large", _set("entry.pivot_tilt_deg", 60), r"^entry\.pivot_tilt_deg: "),
+    ("misspelt pivot field", _set("entry.pivot_pose", 6), r"^entry\.pivot_pose: unknown field"),
     ("name empty", _set("name", ""), r"^name: "),
 ]
 

@@ -15,7 +15,7 @@ from workstation.service.control_service import ControlService
 
 
 def main() -> None:
-    svc = ControlService(rate_hz=500.0)
+    svc = ControlService(rate_hz=500.0, deadman_s=None)  # moves until killed: no holder heartbeats
     svc.start()
     svc.take_control("child")
     svc.enable("child")

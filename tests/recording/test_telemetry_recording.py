@@ -23,7 +23,7 @@ from workstation.service.control_service import ControlService
 @pytest.fixture(scope="module")
 def service() -> Iterator[ControlService]:
     # Not started: the test ticks the loop itself, so every published snapshot is known.
-    yield ControlService(rate_hz=500.0)
+    yield ControlService(rate_hz=500.0, deadman_s=None)  # ticks driven by hand: no deadman
 
 
 def test_read_back_equals_published(service: ControlService, tmp_path: Path) -> None:
@@ -71,9 +71,10 @@ def test_read_back_equals_published(service: ControlService, tmp_path: Path) -> 
         assert kind in kinds, f"no {kind} event in {kinds}"
     est = next(e for e in back.events if e["kind"] == "estop")
     assert est["level"] == ch.LOG_ERROR and published[[s.seq for s in published].index(est["seq"])].estop
-    # Visual channels at ~50 Hz of loop time (900 periods at 500 Hz = 1.8 s).
+    # Visual channels at most 50 Hz of loop time (900 periods at 500 Hz = 1.8 s): never two within
+    # 0.999 / 50 s; fewer when periods come late (a loaded machine: 32 for 40 once), never half.
     dur = published[-1].t_s - published[0].t_s
-    assert back.messages[ch.TF] == pytest.approx(dur * 50, rel=0.2)
+    assert dur * 50 * 0.5 <= back.messages[ch.TF] <= dur * 50 / 0.999 + 1, (back.messages[ch.TF], dur)
 
 
 def test_foxglove_schemas_and_summary(service: ControlService, tmp_path: Path) -> None:

@@ -77,7 +77,7 @@ class Rig:
         self.svc: ControlProcess | None = None
         self.log: BusLog | None = None
         try:
-            self.ur = ur_peer(self.host, docked_q(DEFAULT_ANATOMY.lesion_hole)[:6])
+            self.ur = ur_peer(self.host, docked_q(DEFAULT_ANATOMY.lesion_hole)[:6].tolist())
             self.cable = cable_peer(self.group, self.port, NODE)
             self.log = BusLog(self.group, self.port)
             path = tmp / "hardware.toml"

@@ -72,8 +72,16 @@ def test_a_dead_or_frozen_control_process_quick_stops_the_drive(rig: Rig, sig: s
     if sig is signal.SIGSTOP:  # thawed, the workstation shows why the drive stopped, and reset recovers
         os.kill(pid, signal.SIGCONT)
         svc = rig.svc
-        seen = wait_until(lambda: "heartbeat" in (f := svc.snapshot().fault) and f, 5, "the cause shown")
-        assert "cable link fault: the drive left OPERATION ENABLED (QUICK STOP ACTIVE)" in seen, seen
+        seen = wait_until(
+            lambda: "heartbeat" in (f := svc.snapshot().fault) and f,
+            5,
+            "the cause shown",
+            state=lambda: svc.snapshot().fault,
+        )
+        # The cable's fault names the drive's own cause, whether the driver saw the drive's quick stop
+        # first or the e-stop (latched after the thaw: the loop had stalled while enabled) came first.
+        drive_said = f"EMCY {c.error_text(c.EMCY_HEARTBEAT)}"
+        assert "cable link fault:" in seen and drive_said in seen, seen
         assert not svc.snapshot().enabled
         svc.reset_estop(A)
         wait_until(lambda: rig.links_ready(), 15, "both links ready again", state=lambda: svc.snapshot().fault)

@@ -50,7 +50,7 @@ def test_the_checkbox_waits_for_the_toggle_to_be_applied_then_follows_the_loop()
     svc = ControlService(rate_hz=500.0)
     svc.tick()
     snap = svc.snapshot()
-    panel = ClientPanel(SimpleNamespace(client_id=1, gui=_Gui()), svc)  # type: ignore[arg-type]
+    panel = ClientPanel(SimpleNamespace(client_id=1, gui=_Gui()), svc, authorized=True)  # type: ignore[arg-type]
     enable = panel.enable
     enable.value = True  # the client has just ticked it; the loop is not enabled yet
     panel.enable_from_seq = snap.seq + 2

@@ -23,7 +23,8 @@ B = "browser-2"
 
 @pytest.fixture
 def svc() -> ControlService:
-    return ControlService(rate_hz=125.0)
+    # Ticks driven by hand run slower than real time: no deadman here (tests/safety has its tests).
+    return ControlService(rate_hz=125.0, deadman_s=None)
 
 
 def _offset_target(s: ControlService, dx_m: float = 0.003) -> np.ndarray:

@@ -16,7 +16,7 @@ A = "browser-1"
 
 @pytest.fixture
 def moving() -> ControlService:
-    svc = ControlService(rate_hz=125.0)
+    svc = ControlService(rate_hz=125.0, deadman_s=None)  # ticks driven by hand: no deadman
     svc.take_control(A)
     svc.enable(A)
     snap = svc.snapshot()

@@ -8,6 +8,8 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -163,3 +165,29 @@ def test_a_child_that_cannot_start_says_why(q0: list[float]) -> None:
     p = ControlProcess(rate_hz=125.0, hole_index=other, q0=q0)
     with pytest.raises(ServiceError, match=r"q0 is not docked in .*mm from the hole's center"):
         p.start()
+
+
+def test_the_holders_heartbeat_does_not_wait_for_the_request_pipe(proc: ControlProcess) -> None:
+    """A heartbeat is a write to shared memory, not a pipe call: while the pipe is taken for 1.2 s
+    (a slow request), the holder's beats every 0.1 s keep motion enabled; a non-holder's are refused."""
+    proc.take_control("a")
+    proc.enable("a")
+    with pytest.raises(NotHolderError, match="held by a"):
+        proc.heartbeat("b")
+    seq = proc.snapshot().seq
+    taken = threading.Event()
+
+    def slow_request() -> None:
+        with proc._rpc_lock:  # every pipe call waits meanwhile
+            taken.set()
+            time.sleep(1.2)
+
+    busy = threading.Thread(target=slow_request)
+    busy.start()
+    taken.wait(5.0)
+    while busy.is_alive():
+        proc.heartbeat("a")
+        time.sleep(0.1)
+    snaps = proc.snapshots_since(seq)
+    assert len(snaps) > 200 and all(s.enabled for s in snaps), next(s.stop_reason for s in snaps if not s.enabled)
+    assert max(s.heartbeat_age_s for s in snaps) < 0.3

@@ -39,14 +39,14 @@ def test_the_lease_has_one_holder_at_a_time() -> None:
     lease = ControlLease()
     with pytest.raises(NotHolderError, match="held by nobody"):
         lease.require("a")
-    lease.take("a")
-    lease.take("a")  # idempotent for the holder
+    lease.take("a", 0.0)
+    lease.take("a", 0.0)  # idempotent for the holder
     with pytest.raises(NotHolderError, match="control is held by a"):
-        lease.take("b")
+        lease.take("b", 0.0)
     with pytest.raises(NotHolderError, match="b does not hold control"):
         lease.release("b")
     assert not lease.client_disconnected("b") and lease.holder == "a"
     assert lease.client_disconnected("a") and lease.holder is None
-    lease.take("b")
+    lease.take("b", 0.0)
     lease.release("b")
     assert lease.holder is None

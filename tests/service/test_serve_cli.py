@@ -89,9 +89,10 @@ def test_serve_prints_the_url_and_exits_cleanly_on_sigint(tmp_path: Path) -> Non
         assert f"open http://127.0.0.1:{port}" in text and f"http://127.0.0.1:{api_port}/api/v1" in text
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5) as resp:
             assert resp.status == 200 and b"<html" in resp.read().lower()  # viser's page is served
-        # the token was generated, stored user-only and printed once
+        # the token was generated and stored user-only; stdout is a pipe here: it says where, never the token
         token = token_file.read_text().strip()
-        assert (token_file.stat().st_mode & 0o777) == 0o600 and f"shown once): {token}" in text
+        assert (token_file.stat().st_mode & 0o777) == 0o600 and token not in text
+        assert f"?token=<token> (the token is in {token_file})" in text, text
         with urllib.request.urlopen(f"http://127.0.0.1:{api_port}/api/v1/health", timeout=5) as resp:
             assert json.loads(resp.read())["scene_port"] == port
         req = urllib.request.Request(

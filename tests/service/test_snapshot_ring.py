@@ -19,6 +19,8 @@ from workstation.core.state import Snapshot
 from workstation.service.control_service import ControlService
 from workstation.service.snapshot_ring import (
     ENV_RING_LOCK,
+    ESTOP_PRESSED,
+    ESTOP_SHUTDOWN,
     SnapshotRing,
     _decode,
     buffer_bytes,
@@ -32,7 +34,7 @@ MODES = ["lock-free", "locked"]
 
 @pytest.fixture(scope="module")
 def snaps() -> list[Snapshot]:
-    svc = ControlService(rate_hz=125.0)
+    svc = ControlService(rate_hz=125.0, deadman_s=None)  # ticks driven by hand: no deadman
     svc.take_control("a")
     svc.enable("a")
     first = svc.snapshot()
@@ -97,7 +99,12 @@ def test_the_estop_flag_is_taken_once(mode: str) -> None:
     r = _ring(mode)
     assert not r.take_estop_request()
     r.request_estop()
-    assert r.take_estop_request() and not r.take_estop_request()
+    assert r.take_estop_request() == ESTOP_PRESSED and not r.take_estop_request()
+    r.request_estop(shutdown=True)
+    r.request_estop()  # a press wins over a shutdown's
+    assert r.take_estop_request() == ESTOP_PRESSED
+    r.request_estop(shutdown=True)
+    assert r.take_estop_request() == ESTOP_SHUTDOWN and not r.take_estop_request()
 
 
 def test_a_too_small_buffer_is_refused() -> None:
@@ -194,9 +201,9 @@ def test_the_stress_does_tear_a_reader_that_skips_the_checks(writer: SnapshotRin
         pytest.skip("the control runs against the lock-free writer")
     ring = writer
     torn = reads = 0
-    t_end = time.monotonic() + 1.5
+    t_end = time.monotonic() + 5.0  # a loaded machine runs the two processes together less often
     while time.monotonic() < t_end and torn < 5:
-        k = ring.count - 1
+        k = ring.count - reads % 2  # the slot being written, or the one just written
         s = _decode(ring._records[k % ring.n].copy())
         reads += 1
         torn += not consistent(s)

@@ -3,12 +3,16 @@
 ``open_viser_page`` loads the page with ``viser_hook.js``, which remembers the Web Worker that
 viser's client keeps its websocket in; ``send`` hands that worker a message as the client does
 (``worker.postMessage({type: "send", message})``), so the server sees the same client, handlers
-and lease rules as for a mouse action (e.g. ``drag_gizmo``: drag start, update, drag end).
+and lease rules as for a mouse action (e.g. ``drag_gizmo``: drag start, update, drag end, on the
+page's own gizmo: ``owner`` is its viser client id, ``page_client_id``). Pages opened with the
+token (``Workstation.control_url``) may control; others are view only.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import contextlib
+import threading
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,16 +27,19 @@ ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 VISER_HOOK = Path(__file__).with_name("viser_hook.js").read_text(encoding="utf-8")
 
 
-def open_viser_page(ctx: Any, url: str, timeout_ms: float = 20_000, init_scripts: Iterable[str] = ()) -> Any:
-    """A new page of ``ctx`` at ``url`` once the 3D canvas and the GUI panel are there, with
-    ``VISER_HOOK`` (then ``init_scripts``) run before the page's own scripts."""
+def open_viser_page(
+    ctx: Any, url: str, timeout_ms: float = 60_000, init_scripts: Iterable[str] = (), control: bool = True
+) -> Any:
+    """A new page of ``ctx`` at ``url`` once the 3D canvas and the GUI panel are there (``control``:
+    the controls of a page with the token; else the view-only panel's E-STOP), with ``VISER_HOOK``
+    (then ``init_scripts``) run before the page's own scripts."""
     page = ctx.new_page()
     page.add_init_script(VISER_HOOK)
     for script in init_scripts:
         page.add_init_script(script)
     page.goto(url)
     page.wait_for_selector("canvas", timeout=timeout_ms)
-    page.get_by_role("button", name="Take control").wait_for(timeout=timeout_ms)
+    page.get_by_role("button", name="Take control" if control else "E-STOP").wait_for(timeout=timeout_ms)
     if not page.evaluate("() => window.__viserWorker !== undefined"):
         raise RuntimeError("viser's websocket worker was not found in the page")
     return page
@@ -43,15 +50,32 @@ def send(page: Any, msg: Any) -> None:
     page.evaluate("m => window.__viserWorker.postMessage({type: 'send', message: m})", msg.as_serializable_dict())
 
 
-def drag_gizmo(page: Any, position_m: FloatArray) -> None:
-    """What viser's client sends for a drag of the target gizmo ending at ``position_m`` [m], world."""
+def page_client_id(page: Any, viewer: Any, timeout_s: float = 20.0) -> int:
+    """The viser client id of ``page`` (its session id, ``window.__sdmSession``, looked up in the viewer)."""
+    session = page.evaluate("() => window.__sdmSession")
+    found: list[int] = []
+
+    def known() -> bool:
+        cid = viewer.client_of_session(session)
+        if cid is not None:
+            found.append(cid)
+        return cid is not None
+
+    wait_until(known, timeout_s, "the page's viser client", page)
+    return int(found[-1])
+
+
+def drag_gizmo(page: Any, position_m: FloatArray, owner: int | str = "") -> None:
+    """What viser's client sends for a drag of the target gizmo ending at ``position_m`` [m], world:
+    of the page's own gizmo if ``owner`` is its client id (``page_client_id``), else of the shared node."""
     from viser import _messages as vm
 
-    send(page, vm.TransformControlsDragStartMessage(name="/target"))
+    own = str(owner)
+    send(page, vm.TransformControlsDragStartMessage(name="/target", owner=own))
     x, y, z = (float(v) for v in position_m)
     p = (x, y, z)
-    send(page, vm.TransformControlsUpdateMessage(name="/target", wxyz=(1.0, 0.0, 0.0, 0.0), position=p))
-    send(page, vm.TransformControlsDragEndMessage(name="/target"))
+    send(page, vm.TransformControlsUpdateMessage(name="/target", wxyz=(1.0, 0.0, 0.0, 0.0), position=p, owner=own))
+    send(page, vm.TransformControlsDragEndMessage(name="/target", owner=own))
 
 
 def click_button(page: Any, name: str) -> None:
@@ -64,9 +88,41 @@ def take_control_and_enable(page: Any, service: Any) -> str:
     click_button(page, "Take control")
     wait_until(lambda: service.holder is not None, 20, "the lease", page)
     holder = str(service.holder)
-    page.get_by_role("checkbox").first.check()
-    wait_until(lambda: service.snapshot().enabled, 20, "motion enabled", page)
+    # A click, not ``check()``: the box shows the server's state, which a loaded machine sends back
+    # later than Playwright's check looks (it then fails with "did not change its state").
+    page.get_by_role("checkbox").first.click()
+
+    def seen() -> str:
+        s = service.snapshot()
+        return f"enabled {s.enabled}, holder {s.holder}, stop_reason {s.stop_reason!r}, fault {s.fault!r}"
+
+    wait_until(lambda: service.snapshot().enabled, 20, "motion enabled", page, state=seen)
     return holder
+
+
+@contextlib.contextmanager
+def holder_kept_alive(service: Any, every_s: float = 0.1) -> Iterator[None]:
+    """Heartbeats for whoever holds control, from this process, while the block runs.
+
+    For browser tests about something else than the deadman: a software-rendered Chromium on a
+    loaded 2-CPU machine delivers the page's own beats up to ~0.5 s late now and then, which
+    would disable motion mid-test (tests/browser/test_gui_deadman.py tests the page's beats)."""
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.wait(every_s):
+            holder = service.holder
+            if holder is not None:
+                with contextlib.suppress(Exception):  # lost the lease meanwhile
+                    service.heartbeat(holder)
+
+    thread = threading.Thread(target=beat, name="test-keep-alive", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(5.0)
 
 
 def side_target(snap: Any, dist_m: float) -> FloatArray:

@@ -16,9 +16,20 @@ from fastapi import FastAPI
 
 from workstation.api.context import ApiContext
 from workstation.api.errors import add_error_handlers
-from workstation.api.routes import config, control, entries, motion, pages, recordings, state
+from workstation.api.routes import (
+    config,
+    control,
+    coverage,
+    entries,
+    fixtures,
+    motion,
+    pages,
+    plan,
+    recordings,
+    state,
+)
 from workstation.recording import RecordingManager
-from workstation.service import ControlPort
+from workstation.service import ControlPort, CoverageTracker
 
 API_DESCRIPTION = """The REST and WebSocket API (FastAPI), one more target source and state reader of the service.
 
@@ -32,12 +43,15 @@ Who may do what:
   ``Authorization: Bearer <token>``; a missing *or* wrong token gets **401** (the same answer for
   both, so a caller learns nothing from it); the WebSocket takes ``?token=`` or the header and
   closes with code 4401 instead;
-- a REST client is its token plus an optional ``X-Client-Id`` header: its lease id is ``rest``
-  (no header) or ``rest:<X-Client-Id>``;
-- the control lease is the service's single lease, the one the browser panel uses. Commands that
-  move the robot need it; a client without it gets **409** naming the holder. The e-stop is open
-  to every authenticated client;
-- a REST holder that makes no request for longer than ``lease_timeout_s`` loses the lease: the
+- the control lease is the service's single lease, the one the browser panel uses. ``POST
+  /control`` takes it and answers a new secret ``lease_id`` (each REST lease is its own); the
+  holder's commands carry it as ``X-Lease-Id``. Commands that move the robot need it; a caller
+  without it gets **409** naming the holder (``rest#N`` or ``rest:<X-Client-Id>#N``). The e-stop
+  is open to every authenticated client; resetting it needs the lease;
+- deadman: while motion is enabled the holder must send a command or ``POST /control/heartbeat``
+  at least every 0.5 s, or the control loop disables motion (and stops a path). Reads
+  (``GET /state``, the stream) never count as anyone's heartbeat;
+- a REST holder that sends no command for longer than ``lease_timeout_s`` loses the lease: the
   service releases it, which disables motion and drops the target/path (the tip holds);
 - bad input gets **422** naming the field: schema errors (NaN/∞, wrong lengths, unknown fields,
   bounds) and state-dependent ones (targets or path points outside the tool's reachable
@@ -45,7 +59,18 @@ Who may do what:
 """
 
 #: The routers' builders, in the order the OpenAPI schema lists their paths.
-ROUTERS = (state.router, motion.router, control.router, entries.router, config.router, recordings.router, pages.router)
+ROUTERS = (
+    state.router,
+    motion.router,
+    control.router,
+    entries.router,
+    fixtures.router,
+    coverage.router,
+    config.router,
+    recordings.router,
+    plan.router,
+    pages.router,
+)
 
 
 def _watch_leases(ctx: ApiContext, stop: threading.Event) -> None:
@@ -61,6 +86,7 @@ def create_app(
     scene_port: int | None = None,
     watchdog: bool = True,
     recordings: RecordingManager | None = None,
+    coverage_tracker: CoverageTracker | None = None,
 ) -> FastAPI:
     """The API app for a (running) service.
 
@@ -73,8 +99,10 @@ def create_app(
             also checks the lease, so without it an expired lease lapses at the next request).
         recordings: the recording sessions (shared with the GUI); None: the app makes its own,
             telemetry only, in a temporary folder removed when the app's lifespan ends.
+        coverage_tracker: the lesion's coverage (shared with the scene); None: the app runs its own
+            during its lifespan.
     """
-    ctx = ApiContext(service, token, lease_timeout_s, recordings, scene_port)
+    ctx = ApiContext(service, token, lease_timeout_s, recordings, scene_port, coverage_tracker)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -83,6 +111,7 @@ def create_app(
         if watchdog:
             thread = threading.Thread(target=_watch_leases, args=(ctx, stop), name="api-lease-watchdog", daemon=True)
             thread.start()
+        ctx.start_coverage()
         yield
         stop.set()
         if thread is not None:

@@ -3,13 +3,15 @@
 Order: ``WORKSTATION_TOKEN`` (the token itself); else the file ``WORKSTATION_TOKEN_FILE``
 (default ``~/.config/sdm-workstation/token``) if it exists; else a new
 ``secrets.token_urlsafe(32)`` written to that file with user-only permissions (0600, folder
-0700). ``TokenSource.created`` tells the caller to print it (once: later starts read the file).
+0700). A token file that group or others may read (or write) is refused: ``TokenError`` says
+which mode it has and how to fix it. The token moves the robot: never print it into a log.
 """
 
 from __future__ import annotations
 
 import os
 import secrets
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +55,11 @@ def load_or_create_token(environ: Mapping[str, str] | None = None) -> TokenSourc
     path = Path(env.get(ENV_TOKEN_FILE) or DEFAULT_TOKEN_FILE).expanduser()
     if path.exists():
         try:
+            mode = stat.S_IMODE(path.stat().st_mode)
+            if mode & 0o077:
+                raise TokenError(
+                    f"the token file {path} may be read by group or others (mode {mode:04o}): chmod 600 {path}"
+                )
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise TokenError(f"cannot read the token file {path}: {exc}") from None

@@ -11,11 +11,23 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 from workstation.core import StateOut
 
-__all__ = ["StateOut"]  # the state's JSON shape, derived from ``Snapshot`` (core.state_schema)
+__all__ = ["LiveStateOut", "StateOut"]  # the state's JSON shape, derived from ``Snapshot`` (core.state_schema)
+
+#: What ``LiveStateOut.coverage`` means (the API's and the recordings' field doc).
+COVERAGE_DOC = (
+    "share of the lesion's voxels the tool has swept, 0..1 (GET /api/v1/coverage; what the tip did "
+    "reach, not the reach plan's coverage of what it can reach)"
+)
+#: ``GET /state`` and the stream: the snapshot (``StateOut``) and the lesion's coverage, which the
+#: serving process tracks beside the loop (``service.CoverageTracker``).
+LiveStateOut: type[BaseModel] = create_model(
+    "LiveStateOut", __base__=StateOut, coverage=(float, Field(ge=0.0, le=1.0, description=COVERAGE_DOC))
+)
+LiveStateOut.__doc__ = "The control loop's latest snapshot (``StateOut``) and the lesion's coverage."
 
 #: Largest magnitude of a coordinate accepted in a request [m] (the UR5 reaches ~0.85 m).
 COORD_MAX_M = 10.0
@@ -136,9 +148,17 @@ class PathStatus(_Out):
 class ControlOut(_Out):
     """The control lease."""
 
+    lease_id: str | None = Field(
+        description="your lease's id while you hold it (send it as X-Lease-Id with every command); "
+        "null otherwise. Never shown to other clients"
+    )
     holder: str | None = Field(description="who holds the lease now")
-    client_id: str = Field(description="your client id (token + X-Client-Id)")
-    lease_timeout_s: float = Field(description="a REST holder silent this long loses the lease [s]")
+    client_id: str = Field(description="your id in the service (the holder name while you hold the lease)")
+    lease_timeout_s: float = Field(description="a REST holder without commands this long loses the lease [s]")
+    deadman_s: float | None = Field(
+        description="while motion is enabled, the holder must send a command or POST /control/heartbeat at "
+        "least this often, or motion is disabled [s]"
+    )
 
 
 class EntryOut(_Out):

@@ -1,5 +1,5 @@
-"""The ``workstation`` command: ``serve`` (the browser workstation), ``simulate``, ``export``, ``report``,
-``calibrate`` and ``peers``."""
+"""The ``workstation`` command: ``serve`` (the browser workstation), ``simulate``, ``sweep``, ``export``,
+``report``, ``characterize``, ``calibrate`` and ``peers``."""
 
 from __future__ import annotations
 
@@ -25,6 +25,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="a REST client holding control loses it after this long without a request [s] (default 5)",
     )
     srv.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[],
+        metavar="ORIGIN",
+        help="also accept the 3D page's websockets from this origin (scheme://host:port, e.g. the address other "
+        "machines open with --host 0.0.0.0); repeatable. Default: only the workstation's own",
+    )
+    srv.add_argument(
         "--hardware",
         metavar="CONFIG.toml",
         default=None,
@@ -45,6 +53,33 @@ def build_parser() -> argparse.ArgumentParser:
         "loop's timer; keeps that CPU 100 %% busy (default auto: on inside a VM at --rate "
         f"{IDLE_POLL_AUTO_HZ:g} Hz or more, off at the default 125 Hz)",
     )
+    srv.add_argument(
+        "--anatomy",
+        metavar="FILE",
+        default=None,
+        help="the lesion as a closed mesh (STL / PLY / OBJ, metres, world frame), or a JSON file with a "
+        "scenario's lesion / pelvis / fixtures keys (docs/fixtures.md)",
+    )
+    srv.add_argument(
+        "--world",
+        metavar="FILE|realistic",
+        default=None,
+        help="simulate a world with the errors of a physical system (a world JSON file or the preset name)",
+    )
+    srv.add_argument(
+        "--pivot-poses",
+        type=int,
+        default=8,
+        metavar="N",
+        help="with --world: pivot the shaft in the hole through N poses at docking and calibrate the tool "
+        "(default 8; 0: none)",
+    )
+    srv.add_argument(
+        "--plan",
+        metavar="DIR",
+        default=None,
+        help="show this reach study (workstation sweep --out DIR): the lesion coloured by what the docked hole reaches",
+    )
     sim = sub.add_parser("simulate", help="run a scenario headless against the simulated plant snake")
     sim.add_argument(
         "scenario",
@@ -63,6 +98,30 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run even where the pre-motion dry run predicts the robot cannot follow the path",
     )
+    sim.add_argument(
+        "--snake-model",
+        metavar="MODEL.json",
+        default=None,
+        help="the controller's snake model (workstation calibrate; default: the scenario's or the shipped one)",
+    )
+    sim.add_argument(
+        "--compare-feedback",
+        action="store_true",
+        help="in a world with a tip sensor, also run without its feedback into OUT/without_feedback (needs --out)",
+    )
+    swp = sub.add_parser(
+        "sweep",
+        help="run a study (reach planning or robustness) of many headless runs on Ray, locally or on a cluster",
+    )
+    swp.add_argument("study", help='study file (TOML: kind = "reach" or "robustness"; docs/studies.md)')
+    swp.add_argument("--out", required=True, help="folder for results.parquet, summary.csv/.json and report.html")
+    swp.add_argument(
+        "--workers", type=int, default=None, help="worker processes of the local Ray (default: this machine's CPUs)"
+    )
+    swp.add_argument(
+        "--address", default=None, help="join this Ray cluster (e.g. 10.0.0.5:6379 of `ray start --head`) instead"
+    )
+    swp.add_argument("--resume", action="store_true", help="continue the study in --out, skipping its finished cases")
     peers = sub.add_parser(
         "peers",
         help="protocol-level stand-ins for the UR controller and the cable drive (tests and demos without hardware)",
@@ -76,8 +135,17 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="figures (PNG) and a one-page HTML summary of a run")
     rep.add_argument("run", help="a simulate output folder (frames.csv, summary.json) or a telemetry .mcap")
     rep.add_argument("--out", required=True, help="folder for the PNGs and report.html")
+    chz = sub.add_parser("characterize", help="record a characterization data set of a world's snake")
+    chz.add_argument("--world", required=True, metavar="FILE|realistic", help="a world JSON file or the preset name")
+    chz.add_argument("--out", required=True, help="CSV to write")
+    chz.add_argument("--noise-m", type=float, default=1e-4, help="the tracker's noise, 1 σ per axis [m] (default 1e-4)")
+    chz.add_argument("--points-per-mm", type=int, default=10, help="samples per mm of the motor's travel (default 10)")
     cal = sub.add_parser("calibrate", help="fit the snake model to characterization data")
-    cal.add_argument("data", help="characterization CSV (q_sdm_m, l_hat, tip_x_m, tip_y_m, tip_z_m)")
+    cal.add_argument(
+        "data",
+        help="characterization CSV (q_sdm_m, tip_x_m, tip_y_m, tip_z_m; with a direction column: the "
+        "direction-dependent model)",
+    )
     cal.add_argument("--out", required=True, help="model JSON to write")
     return p
 
@@ -108,6 +176,11 @@ def _dispatch(args: argparse.Namespace) -> int:
             args.hardware,
             loop_cpu=args.loop_cpu,
             idle_poll=args.idle_poll,
+            anatomy_file=args.anatomy,
+            allow_origins=args.allow_origin,
+            world=args.world,
+            plan_dir=args.plan,
+            pivot_poses=args.pivot_poses,
         )
     if args.command == "simulate":
         from workstation.headless import SEED_SCENARIO, main_simulate
@@ -115,7 +188,23 @@ def _dispatch(args: argparse.Namespace) -> int:
         if args.record and args.out is None:
             print("error: --record needs --out (the folder for frames.csv and the recordings)", file=sys.stderr)
             return 2
-        return main_simulate(args.scenario or str(SEED_SCENARIO), args.out, args.allow_lag, record=args.record)
+        if args.compare_feedback and args.out is None:
+            print(
+                "error: --compare-feedback needs --out (the runs go to OUT and OUT/without_feedback)", file=sys.stderr
+            )
+            return 2
+        return main_simulate(
+            args.scenario or str(SEED_SCENARIO),
+            args.out,
+            args.allow_lag,
+            record=args.record,
+            snake_model=args.snake_model,
+            compare_feedback=args.compare_feedback,
+        )
+    if args.command == "sweep":
+        from workstation.studies import main_sweep
+
+        return main_sweep(args.study, args.out, args.workers, args.address, args.resume)
     if args.command == "export":
         from workstation.recording.cli import main_export
 
@@ -132,7 +221,18 @@ def _dispatch(args: argparse.Namespace) -> int:
         from workstation.peers.cable_peer import main as cable_peer_main
 
         return cable_peer_main(list(args.peer_args))
+    if args.command == "characterize":
+        from workstation.headless.characterize import main_characterize
+
+        return main_characterize(args.world, args.out, args.noise_m, args.points_per_mm)
     if args.command == "calibrate":
+        import os
+
+        # The fit is thousands of tiny least-squares solves: BLAS threads only contend for the CPUs
+        # (on the 2-core VM under load, 585 samples took 173 s with them and 6 s without).
+        if "numpy" not in sys.modules:
+            os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+            os.environ.setdefault("OMP_NUM_THREADS", "1")
         from workstation.kinematics import calibrate_main
 
         return calibrate_main(args.data, args.out)

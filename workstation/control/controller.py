@@ -34,14 +34,14 @@ from workstation.control.constraints import (
     TipSpeed,
     VelocityLimits,
 )
-from workstation.control.constraints.base import BoxConstraint, RowConstraint
+from workstation.control.constraints.base import BoxConstraint, Fixture, RowConstraint
 from workstation.control.constraints.rcm import LINEARIZATION_MARGIN, perpendicular_basis, reference_direction
 from workstation.control.entry import checked_entry
 from workstation.control.qp import PiqpSolver, QpProblem, QpStatus
 from workstation.control.tasks import Posture, RcmCentering, Regularization, TipTracking
 from workstation.control.tasks.base import DiagonalTask, RowTask
 from workstation.core import FloatArray
-from workstation.kinematics import RobotModel, ur5
+from workstation.kinematics import RobotModel, tool_closest, tool_distance, ur5
 
 #: Plain words for the box constraints that usually explain why the tip cannot follow.
 _MEANING = {
@@ -108,6 +108,10 @@ class ControllerSettings:
         cable_preferred_m: the cable value the posture task pulls toward.
         posture_gain_per_s: k, the posture task's rate.
         posture_speed_max_m_s: cap on the posture task's pull (cable and insertion alike).
+        rcm_on_snake_m: how far onto the flexible part the RCM may move [m] (0: the straight
+            shaft only). Above 0 the RCM rows act on the tool's centre line point closest to the
+            RCM, on the bending backbone once the snake is partly outside the hole
+            (``kinematics.backbone``); the step then runs the NumPy path.
     """
 
     eps_m: float = 1e-3
@@ -123,6 +127,7 @@ class ControllerSettings:
     cable_preferred_m: float = 0.0045
     posture_gain_per_s: float = 1.0
     posture_speed_max_m_s: float = 0.003
+    rcm_on_snake_m: float = 0.0
 
     @property
     def reference_speed_max_m_s(self) -> float:
@@ -164,6 +169,8 @@ class ControllerSettings:
             raise bad("posture_speed_max_m_s", f"must be in [0, 0.01] m/s, got {self.posture_speed_max_m_s}")
         if not (math.isfinite(self.posture_gain_per_s) and 0 <= self.posture_gain_per_s <= 10):
             raise bad("posture_gain_per_s", f"must be in [0, 10] 1/s, got {self.posture_gain_per_s}")
+        if not (math.isfinite(self.rcm_on_snake_m) and 0 <= self.rcm_on_snake_m <= 0.025):
+            raise bad("rcm_on_snake_m", f"must be in [0, 0.025] m (of the 35 mm snake), got {self.rcm_on_snake_m}")
 
 
 class StepResult(NamedTuple):
@@ -179,6 +186,8 @@ class StepResult(NamedTuple):
         iterations: piqp iterations summed over re-linearizations.
         tip_m: the fitted model's tip at ``q_next`` [m], from the step's own check (None when held).
             Shape (3,).
+        fixture: the virtual fixtures that bound the step (their rows active, the target projected
+            onto their wall, or the step shortened for them), comma-separated; empty if none.
     """
 
     q_next: FloatArray
@@ -189,6 +198,7 @@ class StepResult(NamedTuple):
     step_us: float
     iterations: int
     tip_m: FloatArray | None = None
+    fixture: str = ""
 
     @property
     def ok(self) -> bool:
@@ -209,6 +219,9 @@ class Controller:
         entry_axis: the entry's axis into the body (normalized here). Shape (3,).
         settings: tunables.
         compiled: False: always the NumPy path; None/True: compiled where it can (above).
+        fixtures: virtual fixtures (``control.fixtures.build_fixtures``), rows after the others;
+            with any, the step projects the target onto their walls, checks them after the solve
+            and runs the NumPy path.
     """
 
     def __init__(
@@ -218,10 +231,12 @@ class Controller:
         entry_axis: Sequence[float] | FloatArray,
         settings: ControllerSettings | None = None,
         compiled: bool | None = None,
+        fixtures: Sequence[Fixture] = (),
     ) -> None:
         self.model = robot
         self.settings = settings or ControllerSettings()
         self._fused: Any = None
+        self.fixtures: list[Fixture] = list(fixtures)
         self.set_entry(rcm_m, entry_axis)
         s = self.settings
         tool = robot.tool
@@ -229,9 +244,10 @@ class Controller:
         q_max = np.append(ur5.Q_MAX_RAD, robot.snake.q_max_m)
         self.row_constraints: list[RowConstraint] = [
             RcmPolygon(s.eps_m, s.polygon_sides),
-            ShaftRange(tool.shaft_len_m, tool.shaft_margin_m),
+            ShaftRange(tool.shaft_len_m, tool.shaft_margin_m, s.rcm_on_snake_m),
             EntryCone(math.radians(s.entry_cone_deg)),
             TipSpeed(s.tip_speed_max_m_s),
+            *self.fixtures,
         ]
         self.box_constraints: list[BoxConstraint] = [
             PositionLimits(q_min, q_max),
@@ -277,6 +293,9 @@ class Controller:
     def set_entry(self, rcm_m: Sequence[float] | FloatArray, entry_axis: Sequence[float] | FloatArray) -> None:
         self.rcm_m, self.entry_axis = checked_entry(rcm_m, entry_axis, ControllerError, "rcm_m", "entry_axis")
         self.m_ref = reference_direction(self.entry_axis)
+        for f in self.fixtures:
+            if hasattr(f, "set_entry"):
+                f.set_entry(self.rcm_m, self.entry_axis)
         if self._fused is not None:
             self._fused.set_entry(self.rcm_m, self.entry_axis, self.m_ref)
 
@@ -293,7 +312,11 @@ class Controller:
         ``tip_start`` is the model tip at ``q_start`` (None: ``q`` is the start of the period).
         """
         st, cp = self.model.linearize(q, self.rcm_m)
-        E = perpendicular_basis(st.axis, self.m_ref)
+        tangent = st.axis
+        if self.settings.rcm_on_snake_m > 0.0 and cp.s > self.model.tool.shaft_len_m:
+            tc = tool_closest(self.model, st, self.rcm_m)  # the RCM on the flexible part
+            cp, tangent = tc.closest, tc.tangent
+        E = perpendicular_basis(tangent, self.m_ref)
         ctx = StepContext(
             q=q,
             q_start=q_start,
@@ -338,6 +361,12 @@ class Controller:
             return self._fused.step(self, q0, target, dt_s, t0)
         if not math.isfinite(float(q0 @ q0) + float(target @ target)):
             return self.hold(q0, QpStatus.INVALID, "q must be 7 and the target 3 finite numbers", t0)
+        fixtures = self.fixtures
+        bound: list[str] = []
+        if fixtures:  # a target beyond a wall: toward the nearest allowed point, so the tip slides
+            for f in fixtures:
+                target, moved_by = f.project(target)
+                bound += moved_by
         qk = q0
         tip_start: FloatArray | None = None
         solve_us = 0.0
@@ -351,24 +380,72 @@ class Controller:
             if not res.ok:
                 return self.hold(q0, res.status, res.message, t0, solve_us, iters)
             qk = qk + res.dq
+        if fixtures:
+            bound += self._active_fixtures(prob, res.dq)
         # The RCM and tip-speed rows are exact to first order in Δq. If the true RCM distance at
-        # the result exceeds the guard (and grew), or the true tip moved faster than the limit,
-        # shorten the step: every row is linear, so α·Δq stays feasible, and the second-order
-        # error shrinks like α².
-        d, tip = self.model.rcm_distance_and_tip(qk, self.rcm_m)
+        # the result exceeds the guard (and grew), or the true tip moved faster than the limit, or
+        # the model tip went past a fixture's limit (and further than it was), shorten the step:
+        # every row is linear, so α·Δq stays feasible, and the second-order error shrinks like α².
+        d, tip = self._rcm_check(qk)
         v_dt = self.settings.tip_speed_max_m_s * dt_s
-        if d > self.rcm_guard_m or _dist(tip, tip_start) > v_dt:
-            d0 = self.model.rcm_distance(q0, self.rcm_m)
+        exc = [f.excess_m(qk, tip) for f in fixtures]
+        if d > self.rcm_guard_m or _dist(tip, tip_start) > v_dt or any(e > 0.0 for e in exc):
+            flex = self.settings.rcm_on_snake_m > 0.0
+            d0 = self._rcm_check(q0)[0] if flex else self.model.rcm_distance(q0, self.rcm_m)
+            assert tip_start is not None
+            exc0 = [f.excess_m(q0, tip_start) for f in fixtures]
             step = qk - q0
             alpha = 1.0
-            while (d > self.rcm_guard_m and d > d0) or _dist(tip, tip_start) > v_dt:
+
+            def past(exc: list[float]) -> list[str]:
+                return [f.name for f, e, e0 in zip(fixtures, exc, exc0, strict=True) if e > 0.0 and e > e0]
+
+            while (d > self.rcm_guard_m and d > d0) or _dist(tip, tip_start) > v_dt or past(exc):
+                bound += past(exc)
                 alpha *= 0.5
                 if alpha < 0.1:
-                    msg = f"no step keeps the RCM within ε and the tip speed (RCM distance {d * 1e3:.4f} mm)"
+                    names = past(exc)
+                    if names:
+                        msg = f"no step keeps the tip within the fixture {', '.join(names)}"
+                    else:
+                        msg = f"no step keeps the RCM within ε and the tip speed (RCM distance {d * 1e3:.4f} mm)"
                     return self.hold(q0, QpStatus.NUMERICS, msg, t0, solve_us, iters)
                 qk = q0 + alpha * step
-                d, tip = self.model.rcm_distance_and_tip(qk, self.rcm_m)
-        return self.solved(q0, qk, tip, solve_us, iters, t0)
+                d, tip = self._rcm_check(qk)
+                exc = [f.excess_m(qk, tip) for f in fixtures]
+        res_ok = self.solved(q0, qk, tip, solve_us, iters, t0)
+        if bound:
+            return res_ok._replace(fixture=",".join(dict.fromkeys(bound)))
+        return res_ok
+
+    def allowed_target(self, target_m: FloatArray) -> FloatArray:
+        """The target as the step tracks it: projected onto the fixtures' walls when beyond them [m]."""
+        t = np.asarray(target_m, dtype=float)
+        for f in self.fixtures:
+            t, _ = f.project(t)
+        return t
+
+    def _rcm_check(self, q: FloatArray) -> tuple[float, FloatArray]:
+        """``(RCM distance [m], model tip [m])`` at ``q`` on the true kinematics: from the shaft axis,
+        or from the tool's centre line when the RCM may sit on the flexible part."""
+        d, tip = self.model.rcm_distance_and_tip(q, self.rcm_m)
+        if self.settings.rcm_on_snake_m > 0.0:
+            d = tool_distance(self.model, q, self.rcm_m)
+        return d, tip
+
+    def _active_fixtures(self, prob: QpProblem, dq: FloatArray, tol_m: float = 1e-9) -> list[str]:
+        """Row names of the fixtures whose rows are at a bound at the solution ``dq``."""
+        out: list[str] = []
+        i = self.n_rows - sum(f.n_rows for f in self.fixtures)
+        g = prob.G[i:] @ dq
+        lo, hi = prob.lo[i:], prob.hi[i:]
+        j = 0
+        for f in self.fixtures:
+            for name in f.row_names():
+                if hi[j] - g[j] < tol_m or g[j] - lo[j] < tol_m:
+                    out.append(name)
+                j += 1
+        return out
 
     def solved(
         self, q0: FloatArray, q_next: FloatArray, tip: FloatArray, solve_us: float, iters: int, t0: float

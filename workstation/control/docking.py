@@ -110,6 +110,7 @@ def dock(
     entry_axis: FloatArray,
     insertion_m: float,
     tol_m: float = 1e-9,
+    rcm_on_snake_m: float = 0.0,
 ) -> DockResult:
     """Docked configuration for an entry; raises ``DockingError`` with the reason if none.
 
@@ -117,12 +118,15 @@ def dock(
         robot: the coupled robot (its tool geometry sets where the snake base is).
         entry_point_m: screw-hole center in the world [m]. Shape (3,).
         entry_axis: axis into the body (normalized here). Shape (3,).
-        insertion_m: straight shaft beyond the hole [m].
+        insertion_m: straight shaft beyond the hole [m]; down to ``−rcm_on_snake_m`` with the RCM
+            allowed onto the flexible part (the snake base that far before the hole, the straight
+            snake through it).
         tol_m: accepted residual [m] (and ``tol_m / 0.1`` rad of axis error).
+        rcm_on_snake_m: ``ControllerSettings.rcm_on_snake_m``.
     """
     r, n = checked_entry(entry_point_m, entry_axis, DockingError, "entry point", "entry axis")
     tool = robot.tool
-    lo_ins = tool.shaft_margin_m
+    lo_ins = tool.shaft_margin_m if rcm_on_snake_m == 0.0 else -rcm_on_snake_m
     hi_ins = tool.shaft_len_m - tool.shaft_margin_m
     if not (math.isfinite(insertion_m) and lo_ins <= insertion_m <= hi_ins):
         raise DockingError(

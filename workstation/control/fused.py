@@ -45,6 +45,7 @@ class FusedStep:
             and names(ctrl.box_constraints) == BOXES
             and names(ctrl.tasks) == TASKS
             and type(ctrl.regularization).__name__ == "Regularization"
+            and ctrl.settings.rcm_on_snake_m == 0.0
         )
 
     def __init__(self, ctrl: Controller, kernel: Any) -> None:
@@ -63,6 +64,9 @@ class FusedStep:
         tool = robot.tool
         par[k.S_LA] = tool.actuation_len_m
         par[k.S_LB] = tool.flange_to_snakebase_m
+        if tool.offset is not None:
+            par[k.S_OFF : k.S_OFF + 3] = tool.offset
+            par[k.S_HAS_OFF] = 1.0
         par[k.S_QMAX_SNAKE] = robot.snake.q_max_m
         par[k.S_APOTHEM] = poly.apothem_m
         par[k.S_RECOVER] = rcm.RECOVERY_PER_STEP * poly.eps_m

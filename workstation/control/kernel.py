@@ -38,9 +38,11 @@ S_LA, S_LB, S_QMAX_SNAKE, S_APOTHEM, S_RECOVER, S_PAIRED = range(P_SCAL, P_SCAL 
 S_SLO, S_SHI, S_COS_CONE, S_VTIP, S_SING, S_WC = range(P_SCAL + 6, P_SCAL + 12)
 S_WP, S_QPREF, S_SMID, S_KPOST, S_VPOST, S_GUARD, S_SCALE = range(P_SCAL + 12, P_SCAL + 19)
 S_VFRAC, S_SIDE, S_BACK = range(P_SCAL + 19, P_SCAL + 22)
+# The tool's mount offset in the flange frame (3) and whether it has one (1: ``ToolGeometry.offset``).
+S_OFF, S_HAS_OFF = P_SCAL + 22, P_SCAL + 25
 # Then the counts of the arrays that follow ``par`` in ``cst``: polygon rows, snake weights, sines.
-S_NROWS, S_NW, S_NSINES = range(P_SCAL + 22, P_SCAL + 25)
-N_PAR = P_SCAL + 25
+S_NROWS, S_NW, S_NSINES = range(P_SCAL + 26, P_SCAL + 29)
+N_PAR = P_SCAL + 29
 
 
 def pack(
@@ -140,6 +142,18 @@ def _fk(q: FloatArray, d_m: FloatArray, a_m: FloatArray, zs: FloatArray, os_: Fl
 
 
 @_jit
+def _tool_origin(rp: FloatArray, par: FloatArray) -> None:
+    """``RobotModel._origin``: the flange position ``rp[9:12]`` moved by ``R · offset`` in place (a tool
+    with a mount offset only; the same operations as the NumPy path)."""
+    if par[S_HAS_OFF] == 0.0:
+        return
+    ox, oy, oz = par[S_OFF], par[S_OFF + 1], par[S_OFF + 2]
+    rp[9] = rp[9] + (rp[0] * ox + rp[1] * oy + rp[2] * oz)
+    rp[10] = rp[10] + (rp[3] * ox + rp[4] * oy + rp[5] * oz)
+    rp[11] = rp[11] + (rp[6] * ox + rp[7] * oy + rp[8] * oz)
+
+
+@_jit
 def _snake_tip(q_sdm: float, q_max: float, w: FloatArray, dw: FloatArray, sines: FloatArray) -> tuple:
     """``SnakeModel.tip``: ``(p_x, p_z, dp_x/dq, dp_z/dq)`` [m, m/m]."""
     t = 1.0 - q_sdm / q_max
@@ -180,6 +194,7 @@ def _rcm_distance_and_tip(
     """``RobotModel.rcm_distance_and_tip``: the distance [m] returned, the model tip into ``tip``."""
     zs, os_, rp = scratch[0:18], scratch[18:36], scratch[36:48]
     _fk(q, dh[0:6], dh[6:12], zs, os_, rp)
+    _tool_origin(rp, par)
     ax, ay, az = rp[2], rp[5], rp[8]
     wx, wy, wz = par[P_R] - rp[9], par[P_R + 1] - rp[10], par[P_R + 2] - rp[11]
     s = wx * ax + wy * ay + wz * az
@@ -229,6 +244,7 @@ def build(
     # -- coupled kinematics at q (RobotModel.linearize) ------------------------------------
     zs, os_, rp = scratch[0:18], scratch[18:36], scratch[36:48]
     _fk(q, dh[0:6], dh[6:12], zs, os_, rp)
+    _tool_origin(rp, par)
     r00, r02, r10, r12, r20, r22 = rp[0], rp[2], rp[3], rp[5], rp[6], rp[8]
     fx, fy, fz = rp[9], rp[10], rp[11]
     ax, ay, az = r02, r12, r22

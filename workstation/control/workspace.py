@@ -10,6 +10,12 @@ The roll of the shaft sweeps β around ``a``, and ``a`` may tilt up to ``θ_max`
 axis ``n`` (the entry cone). So ``p`` is reachable iff some cable value q gives a depth
 ``d = sqrt(ρ² − p_x²) − p_z`` in range and a β within ``[γ − θ_max, γ + θ_max]``, where
 ``γ = ∠(p − r, n)``. The UR5's own reach is checked by docking; this check covers the tool.
+
+With the RCM allowed onto the flexible part (``rcm_on_snake_m``), the RCM may also sit at the
+fraction ``f`` of the modelled backbone (``kinematics.backbone``): then the tip is at
+``v = p(1) − p(f)`` from the RCM in the snake base frame, ``ρ = |v|``, ``β = atan2(v_x, v_z)``, and
+``p`` is reachable iff some cable value and ``f ≤ rcm_on_snake_m / ℓ`` give ``ρ`` (interpolated
+along ``f``) with ``β`` within the entry cone of ``γ``.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from workstation.core import FloatArray
-from workstation.kinematics import SnakeModel, ToolGeometry
+from workstation.kinematics import SnakeModel, ToolGeometry, arc_point, backbone_arc
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,6 +53,8 @@ class ToolWorkspace:
         entry_axis: FloatArray,
         max_tilt_rad: float,
         samples: int = 400,
+        rcm_on_snake_m: float = 0.0,
+        fractions: int = 60,
     ) -> None:
         self.r = np.asarray(rcm_m, dtype=float)
         n = np.asarray(entry_axis, dtype=float)
@@ -60,16 +68,55 @@ class ToolWorkspace:
         self.pz = tips[:, 1]
         rho_min = np.hypot(self.d_lo + self.pz, self.px)
         rho_max = np.hypot(self.d_hi + self.pz, self.px)
-        self.rho_min = float(rho_min.min())
+        self.rho_min = self._rho_min_shaft = float(rho_min.min())
         self.rho_max = float(rho_max.max())
+        self.flex: tuple[np.ndarray, np.ndarray] | None = None
+        if rcm_on_snake_m > 0.0:
+            rho_f = np.empty((samples, fractions))
+            beta_f = np.empty((samples, fractions))
+            for i, v in enumerate(q):
+                g = backbone_arc(snake, float(v))
+                tip = arc_point(g, 1.0)[0]
+                for j, f in enumerate(np.linspace(0.0, min(1.0, rcm_on_snake_m / g.length_m), fractions)):
+                    w = tip - arc_point(g, float(f))[0]
+                    rho_f[i, j] = math.hypot(w[0], w[2])
+                    beta_f[i, j] = math.atan2(w[0], w[2])
+            self.flex = (rho_f, beta_f)
+            self.rho_min = min(self.rho_min, float(rho_f.min()))
+
+    def _flex_reaches(self, rho: float, gamma: float) -> bool:
+        """Whether some (cable, fraction) with the RCM on the flexible part puts the tip at ``(ρ, γ)``."""
+        assert self.flex is not None
+        R, B = self.flex
+        a, b = R[:, :-1] - rho, R[:, 1:] - rho
+        i, j = np.nonzero((a <= 0) != (b <= 0))  # ρ crossed between fractions j and j + 1
+        if len(i) == 0:
+            return False
+        t = a[i, j] / (a[i, j] - b[i, j])
+        beta = B[i, j] + t * (B[i, j + 1] - B[i, j])
+        tol = float(np.max(np.abs(np.diff(B, axis=1)), initial=0.0))
+        return bool(np.any(np.abs(beta - gamma) <= self.max_tilt + tol))
 
     def why_unreachable(self, p: FloatArray) -> str | None:
         """None if the tool can put its tip at ``p`` [m], else the reason."""
+        why = self._why_shaft(p)
+        if why is None or self.flex is None:
+            return why
         w = np.asarray(p, dtype=float) - self.r
         rho = float(np.linalg.norm(w))
-        if rho < self.rho_min:
+        gamma = math.acos(max(-1.0, min(1.0, float(w @ self.n) / rho))) if rho > 0 else 0.0
+        if self._flex_reaches(rho, gamma):
+            return None
+        return why + " (nor with the RCM on the flexible part)"
+
+    def _why_shaft(self, p: FloatArray) -> str | None:
+        """``why_unreachable`` with the RCM on the straight shaft."""
+        w = np.asarray(p, dtype=float) - self.r
+        rho = float(np.linalg.norm(w))
+        if rho < self._rho_min_shaft:
             return (
-                f"{rho * 1000:.1f} mm from the RCM, closer than the tool's nearest reach {self.rho_min * 1000:.1f} mm"
+                f"{rho * 1000:.1f} mm from the RCM, closer than the tool's nearest reach "
+                f"{self._rho_min_shaft * 1000:.1f} mm"
             )
         if rho > self.rho_max:
             return f"{rho * 1000:.1f} mm from the RCM, beyond the tool's reach {self.rho_max * 1000:.1f} mm"

@@ -75,6 +75,35 @@ class Snapshot:
     fault: Annotated[str, "why motion cannot run now (lost link, protective stop, drive fault); '' if none"] = ""
     wall_s: Annotated[float, "wall-clock time at the start of the period (Unix epoch) [s]"] = 0.0
     hardware: Annotated[bool, "true: the real robot (network drivers); false: simulation"] = False
+    heartbeat_age_s: Annotated[
+        float, "time since the holder's last command or heartbeat [s] (0 when nobody holds control)"
+    ] = 0.0
+    stop_reason: Annotated[
+        str, "why motion was last stopped while enabled (deadman, e-stop, release, fault); '' after enable"
+    ] = ""
+    tip_outside_lesion_m: Annotated[
+        float, "signed distance of the tip (tip_m) from the lesion wall [m], > 0 outside"
+    ] = 0.0
+    wall_clearance_m: Annotated[
+        float,
+        "distance of the model tip from the nearest active fixture wall [m], > 0 on the allowed side "
+        "(0 while no tip fixture is on: see fixtures)",
+    ] = 0.0
+    fixtures: Annotated[str, "the virtual fixtures on, comma-separated (tip_in_lesion, body_in_lesion, planes[i])"] = ""
+    fixture_binding: Annotated[str, "the fixtures that bound the last step, comma-separated ('' none)"] = ""
+    arm_late: Annotated[
+        int, "late RTDE packages: episodes the arm's newest state was over 2 periods old (not a fault)"
+    ] = 0
+    arm_gap_max_s: Annotated[float, "largest age of the arm's newest state seen with the link up [s]"] = 0.0
+    cable_late: Annotated[
+        int, "late status frames and drive heartbeats: episodes over 2 of their periods old (not a fault)"
+    ] = 0
+    cable_gap_max_s: Annotated[float, "largest age of the cable drive's newest status seen with the link up [s]"] = 0.0
+    feedback: Annotated[
+        str,
+        "what corrects the tracked tip: '' (nothing), else the tip sensor's state (its offset, or that "
+        "no samples come and the model alone is tracked)",
+    ] = ""
 
 
 def field_doc(name: str) -> str:
@@ -115,4 +144,18 @@ FRAME_COLUMNS = (
     "solve_us",
     "status",
     "phase",
+    "tip_outside_lesion_m",
+)
+
+#: Columns a run in a world (``kinematics.world``) appends to ``FRAME_COLUMNS``: the true distance of
+#: the shaft from the true hole center [m], the tip sensor's sample delivered that period (NaN when
+#: none) in the sensor's frame [m], whether the shaft touches the hole's wall (0/1), and what
+#: corrected the tracked tip (``control.tip_feedback``).
+WORLD_COLUMNS = (
+    "true_rcm_dist_m",
+    "sensor_tip_x_m",
+    "sensor_tip_y_m",
+    "sensor_tip_z_m",
+    "wall_contact",
+    "feedback",
 )

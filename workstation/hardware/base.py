@@ -48,6 +48,10 @@ class ArmState:
         fault: why the link is in FAULT (or another reason motion must not be enabled); "" if none.
         robot_mode: the robot's own mode as reported (e.g. "running"; "sim" in simulation).
         safety_mode: the robot's safety mode as reported (e.g. "normal", "protective_stop").
+        late: late episodes since construction: times the newest package was older than the
+            stream's late bound while the link was up (not a fault; a silence beyond the lost
+            bound is one).
+        gap_max_s: the largest age of the newest package seen while the link was up [s].
     """
 
     q_rad: FloatArray
@@ -56,6 +60,8 @@ class ArmState:
     fault: str = ""
     robot_mode: str = "sim"
     safety_mode: str = "normal"
+    late: int = 0
+    gap_max_s: float = 0.0
 
     def age_s(self, now_s: float | None = None) -> float:
         """Seconds since the measurement arrived."""
@@ -71,16 +77,50 @@ class CableState:
         stamp_s: ``time.monotonic()`` when it arrived [s].
         link: link state.
         fault: why the link is in FAULT; "" if none.
+        late: late episodes of the status stream and the drive's heartbeat since construction
+            (each older than 2 of its periods while the link was up; not a fault).
+        gap_max_s: the largest age of the newest status seen while the link was up [s].
     """
 
     position_m: float
     stamp_s: float
     link: LinkState
     fault: str = ""
+    late: int = 0
+    gap_max_s: float = 0.0
 
     def age_s(self, now_s: float | None = None) -> float:
         """Seconds since the measurement arrived."""
         return (time.monotonic() if now_s is None else now_s) - self.stamp_s
+
+
+class GapMeter:
+    """Late vs lost, the *late* half: how often a stream's newest sample was late, and the largest age.
+
+    ``observe(age_s)`` takes the age of the newest sample each time a driver looks while its link
+    is up; an episode of ages above ``late_after_s`` counts once in ``late`` (a late packet, not
+    a fault: the driver's lost bound judges that). Not thread-safe: call it under the driver's lock.
+    """
+
+    def __init__(self, late_after_s: float) -> None:
+        self.late_after_s = late_after_s
+        self.late = 0
+        self.gap_max_s = 0.0
+        self._in_late = False
+
+    def observe(self, age_s: float) -> None:
+        if age_s > self.gap_max_s:
+            self.gap_max_s = age_s
+        if age_s > self.late_after_s:
+            if not self._in_late:
+                self.late += 1
+                self._in_late = True
+        else:
+            self._in_late = False
+
+    def settle(self) -> None:
+        """The stream restarts (connect, reset): the next late sample is a new episode."""
+        self._in_late = False
 
 
 class ArmDriver(Protocol):

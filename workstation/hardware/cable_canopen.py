@@ -5,8 +5,9 @@ EPOS-class drive. ``connect()`` runs the bring-up of :mod:`workstation.hardware.
 (settings and scaling: :mod:`workstation.hardware.cable_config`), then two threads run beside
 the python-can notifier (status frames, heartbeats, EMCY): a sender (``command()`` only leaves
 the latest target in a one-slot mailbox that the sender polls every 1 ms while streaming, so
-it never waits for the bus nor makes a system call) and a supervisor (every 10 ms: latches
-link faults, reads the error code 0x603F over SDO after a drive fault). A third thread produces
+it never waits for the bus nor makes a system call; a halt leaves from the caller at once) and
+a supervisor (every 10 ms: latches link faults, reads the error code 0x603F over SDO after a
+drive fault). A third thread produces
 the workstation's heartbeat, which the drive watches (0x1016): when this process dies or
 freezes, the drive quick-stops by itself (0x6007). ``latch_estop()`` quick-stops it on purpose.
 
@@ -29,7 +30,7 @@ from canopen.profiles.p402 import BaseNode402
 
 from workstation.hardware import cable_bringup as bringup
 from workstation.hardware import cia402 as c
-from workstation.hardware.base import CableState, LinkState
+from workstation.hardware.base import CableState, GapMeter, LinkState
 from workstation.hardware.cable_bringup import CableError, DriveIO
 from workstation.hardware.cable_config import CableConfig
 
@@ -37,6 +38,7 @@ log = logging.getLogger(__name__)
 
 _HALT = object()  # mailbox item: halt the drive where it is
 _QUICK_STOP = object()  # mailbox item: quick stop (the e-stop latched robot-side)
+_HALTED = object()  # mailbox item: the halt went out from hold()'s thread; nothing to send
 
 
 class CanopenCable:
@@ -83,6 +85,9 @@ class CanopenCable:
         self._mode = 0
         self.clamped_commands = 0  # finite targets clamped into [0, max]
         self.sent_targets = 0  # targets handed to the bus
+        #: Late status frames and drive heartbeats (episodes older than 2 of their periods), the largest status age.
+        self.status_gaps = GapMeter(2e-3 * config.tpdo_event_timer_ms)
+        self.heartbeat_gaps = GapMeter(2e-3 * config.heartbeat_ms)
         self._io = DriveIO(self._statusword, self._measured, self._send, self._enable)
 
     # ------------------------------------------------------------------------ the protocol
@@ -98,7 +103,14 @@ class CanopenCable:
             self._check_locked(now)
             offset = self._offset or 0
             link = LinkState.MOVING if self._link is LinkState.READY and self._streaming else self._link
-            return CableState((self._pos_counts - offset) / self._cpm, self._stamp, link, self._fault_text_locked())
+            return CableState(
+                (self._pos_counts - offset) / self._cpm,
+                self._stamp,
+                link,
+                self._fault_text_locked(),
+                late=self.status_gaps.late + self.heartbeat_gaps.late,
+                gap_max_s=self.status_gaps.gap_max_s,
+            )
 
     def command(self, position_m: float) -> None:
         """Post the next target [m]: clamped into [0, max]; NaN/inf latches FAULT and halts. Never blocks.
@@ -117,6 +129,7 @@ class CanopenCable:
                     self._fault = f"non-finite cable target refused ({position_m}); drive halted"
                     self._streaming = False
             self._slot = _HALT
+            self._halt_now()
             return
         if position_m < 0.0:
             self.clamped_commands += 1
@@ -136,6 +149,25 @@ class CanopenCable:
         self._streaming = False
         if self._node is not None and not self._quick_stop:
             self._slot = _HALT
+            self._halt_now()
+
+    def _halt_now(self) -> None:
+        """Send the posted halt from the calling thread (a fault's path may pay the system call that
+        streaming avoids), so a starved sender cannot delay it; if the RPDO is busy for more than
+        1 ms (a reset), the sender sends it instead. Marks it sent so the sender does not repeat it."""
+        if self._rpdo is None or not self._tx_lock.acquire(timeout=0.001):
+            return
+        try:
+            with self._lock:
+                enabled = c.state_name(self._sw) == "OPERATION ENABLED"
+                hold_at = self._pos_counts
+            if self._slot is _HALT and enabled and not self._quick_stop:
+                self._send_locked(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_HALT, hold_at)
+                self._slot = _HALTED
+        except Exception as exc:  # a failed send is a FAULT, never an exception
+            self._set_fault(f"CAN send failed: {type(exc).__name__}: {exc}")
+        finally:
+            self._tx_lock.release()
 
     def latch_estop(self) -> str:
         """Quick-stop the drive (controlword 0x0002) and latch FAULT until ``reset()``. Never blocks.
@@ -149,8 +181,10 @@ class CanopenCable:
         self._slot = _QUICK_STOP
         with self._lock:
             self._streaming = False
+            latched = "e-stop latched robot-side: drive quick stop"
+            prior = self._fault_text_locked() if self._link is LinkState.FAULT else ""
             self._link = LinkState.FAULT
-            self._fault = "e-stop latched robot-side: drive quick stop"
+            self._fault = f"{prior}; {latched}" if prior else latched  # the first cause stays first
             self._drive_fault = False
         return "drive quick stop (controlword 0x0002)"
 
@@ -264,6 +298,8 @@ class CanopenCable:
             t.start()
         with self._lock:
             self._link = LinkState.READY
+            self.status_gaps.settle()
+            self.heartbeat_gaps.settle()
 
     def _open(self, initial: bool) -> None:
         """The bring-up sequence (see :mod:`~workstation.hardware.cable_bringup`), then the zero."""
@@ -368,9 +404,13 @@ class CanopenCable:
     def _send(self, cw: int, target: int) -> None:
         """One RPDO1 frame (controlword, target); the PDO's copy keeps both."""
         with self._tx_lock:
-            self._rpdo[c.CONTROLWORD].raw = cw
-            self._rpdo[c.TARGET_POSITION].raw = target
-            self._rpdo.transmit()
+            self._send_locked(cw, target)
+
+    def _send_locked(self, cw: int, target: int) -> None:
+        assert self._rpdo is not None
+        self._rpdo[c.CONTROLWORD].raw = cw
+        self._rpdo[c.TARGET_POSITION].raw = target
+        self._rpdo.transmit()
 
     def _set_fault(self, reason: str) -> None:
         with self._lock:
@@ -387,6 +427,9 @@ class CanopenCable:
         cfg = self.config
         reason = ""
         age = now - self._stamp
+        self.status_gaps.observe(age)
+        if cfg.heartbeat_ms:
+            self.heartbeat_gaps.observe(now - self._hb_stamp)
         if age > cfg.status_timeout_s:
             reason = (
                 f"cable drive silent: no status for {age * 1e3:.0f} ms (timeout {cfg.status_timeout_s * 1e3:.0f} ms)"
@@ -414,6 +457,9 @@ class CanopenCable:
         if self._drive_fault and self._link is LinkState.FAULT:
             code = self._error_code or self._emcy_code
             return f"drive fault {c.error_text(code)}" if code else "drive fault (error code not read yet)"
+        if self._quick_stop and self._emcy_code and c.error_text(self._emcy_code) not in self._fault:
+            # latched by the e-stop, the drive says what it had done itself meanwhile (e.g. a missed heartbeat)
+            return f"{self._fault}; the drive reported EMCY {c.error_text(self._emcy_code)}"
         return self._fault
 
     # ------------------------------------------------------------- callbacks and threads
@@ -444,7 +490,8 @@ class CanopenCable:
         self._slot = None
 
     def _sender(self) -> None:
-        """Polls the mailbox and sends a new target (or a halt); the only RPDO user while the link is up.
+        """Polls the mailbox and sends a new target (or a halt); with ``_halt_now`` the only RPDO user
+        while the link is up. A target goes out only if still posted once the RPDO is ours.
 
         Polling (every 1 ms while active, every 10 ms after 0.2 s without a new item) keeps
         ``command()`` free of the system call a wake-up would cost on the loop's thread.
@@ -475,11 +522,16 @@ class CanopenCable:
                     if enabled:  # a halt's controlword would enable a drive in any other state
                         self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_HALT, hold_at)
                 elif live and isinstance(item, int):
-                    if pp:
-                        self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY, item)
-                        self._send(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_NEW_SETPOINT, item)
-                    else:
-                        self._send(c.CMD_ENABLE_OPERATION, item)
+                    with self._tx_lock:
+                        if self._slot is not item:
+                            continue  # superseded meanwhile (a halt sent from hold()): never after it
+                        if pp:
+                            self._send_locked(c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY, item)
+                            self._send_locked(
+                                c.CMD_ENABLE_OPERATION | c.CW_CHANGE_IMMEDIATELY | c.CW_NEW_SETPOINT, item
+                            )
+                        else:
+                            self._send_locked(c.CMD_ENABLE_OPERATION, item)
                     self.sent_targets += 1
             except Exception as exc:  # a failed send is a FAULT, never an exception
                 with self._lock:

@@ -46,6 +46,10 @@ class HardwareConfig:
     cable: CableConfig
 
 
+#: Keys of earlier versions, and what replaced them (a one-line error says so).
+_RENAMED = {"arm": {"stale_periods": "use lost_after_s [s] (the stream is judged by time, not periods)"}}
+
+
 def _build(cls: type, table: str, values: Any, where: str, fixed: dict[str, Any]) -> Any:
     if not isinstance(values, dict):
         raise ConfigError(f"{where}: [{table}] must be a table")
@@ -53,6 +57,8 @@ def _build(cls: type, table: str, values: Any, where: str, fixed: dict[str, Any]
     for key in values:
         if key in fixed:
             raise ConfigError(f"{where}: [{table}] {key} is set by the workstation (serve --rate), not the file")
+        if key not in names and key in _RENAMED.get(table, {}):
+            raise ConfigError(f"{where}: [{table}] {key!r} is gone: {_RENAMED[table][key]}")
         if key not in names:
             close = difflib.get_close_matches(key, names, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else f"; known keys: {', '.join(names)}"

@@ -8,22 +8,34 @@ is shown (and labelled so in the docs).
 
 ``motion_refusal`` gives the operator-facing reason motion must not be enabled (or None); the
 service asks it on ``enable`` and every period while enabled, and stops at once when it is not
-None (a lost link, a protective stop, a drive fault, a stale measurement).
+None (a lost link, a protective stop, a drive fault, a stale measurement, a sensor value out of
+its range). ``read`` never raises for a measured value: a cable position a count outside
+0..max is clamped (``CABLE_READ_TOLERANCE_M``), anything further or not finite is a named fault.
+
+A simulated world (``sim.world_robot``) adds a tip sensor (its samples come with each ``read``),
+the true tip instead of the estimate, and docking by hand (``dock_by_hand``).
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from workstation.core import FloatArray
+from workstation.core import FloatArray, TipSample
 from workstation.hardware.base import ArmDriver, ArmState, CableDriver, CableState, LinkState
 from workstation.kinematics import RobotModel, SnakePlant
 
 _USABLE = (LinkState.READY, LinkState.MOVING)
 log = logging.getLogger(__name__)
+
+#: How far a measured cable position may lie outside the plant's range 0..q_max and still count
+#: as in range (clamped for display) [m]: the drive's zero offset and the counts round a reading
+#: at either end by a count or so (20 nm on the lab drive). Beyond it the reading is a fault.
+CABLE_READ_TOLERANCE_M = 1e-6
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,7 +47,9 @@ class RobotState:
         tip_m: estimated tip (plant model at ``q``) in the world [m]. Shape (3,), read-only.
         arm: the arm's own state.
         cable: the cable drive's own state.
-        fault: why the robot cannot move now ("" when both links are usable).
+        fault: why the robot cannot move now ("" when both links are usable and every measured
+            value is in its range).
+        tip_samples: the tip sensor's samples delivered since the last ``read`` (none without one).
     """
 
     q: FloatArray
@@ -43,6 +57,15 @@ class RobotState:
     arm: ArmState
     cable: CableState
     fault: str
+    tip_samples: tuple[TipSample, ...] = ()
+
+
+class TipSensorDriver(Protocol):
+    """A tip sensor: the frame it reports in (``core.SENSOR_FRAMES``) and the samples delivered since the last call."""
+
+    frame: str
+
+    def samples(self) -> list[TipSample]: ...
 
 
 def _frozen(a: FloatArray) -> FloatArray:
@@ -76,6 +99,11 @@ class RobotIO:
         q_tolerance_rad: largest joint difference between the arm's ``actual_q`` and the last
             commanded/expected ``q`` that still allows enabling [rad].
         kind: "sim" or "hardware" (shown to the operator).
+        cable_tolerance_m: how far outside the plant's cable range a reading is clamped rather
+            than a fault [m] (``CABLE_READ_TOLERANCE_M``).
+        tip_sensor: a tip sensor (None: none fitted).
+        true_tip: the tip as it truly is, instead of the plant estimate (a simulated world) [m].
+        hand_dock: docking by hand, ``(q_nominal, hole_m, axis, insertion_m) → q`` (a simulated world).
     """
 
     def __init__(
@@ -86,16 +114,25 @@ class RobotIO:
         plant: SnakePlant | None = None,
         q_tolerance_rad: float = 0.01,
         kind: str = "sim",
+        cable_tolerance_m: float = CABLE_READ_TOLERANCE_M,
+        tip_sensor: TipSensorDriver | None = None,
+        true_tip: Callable[[], FloatArray] | None = None,
+        hand_dock: Callable[[FloatArray, FloatArray, FloatArray, float], FloatArray] | None = None,
     ) -> None:
+        self.tip_sensor = tip_sensor
+        self._true_tip = true_tip
+        self._hand_dock = hand_dock
         self.arm = arm
         self.cable = cable
         self.kinematics = kinematics
         self.plant = plant or SnakePlant()
         self.q_tolerance_rad = q_tolerance_rad
         self.kind = kind
+        self.cable_tolerance_m = float(cable_tolerance_m)
         self.commands = 0
         self._tip_cache: tuple[bytes, FloatArray] | None = None  # (q bytes, tip): one entry
         self._latched: dict[str, str] = {}  # device → what latch_estop() latched on it, until reset()
+        self._last_finite_q: FloatArray | None = None  # shown in place of a non-finite reading
 
     def connect(self) -> None:
         """Connect both drivers (blocking; failures leave the link in FAULT with the reason)."""
@@ -106,12 +143,39 @@ class RobotIO:
         """The latest combined state (never blocks beyond the drivers' short locks)."""
         a = self.arm.state()
         c = self.cable.state()
-        q = np.concatenate([a.q_rad, [c.position_m]])
+        q, sensor_fault = self._checked_q(np.concatenate([a.q_rad, [c.position_m]]))
+        samples = tuple(self.tip_sensor.samples()) if self.tip_sensor is not None else ()
+        fault = "; ".join(r for r in (link_fault(a, c), sensor_fault) if r)
+        if self._true_tip is not None:
+            return RobotState(_frozen(q), _frozen(self._true_tip()), a, c, fault, samples)
         key = q.tobytes()
         if self._tip_cache is None or self._tip_cache[0] != key:  # the loop reads the same q twice a period
             T = self.kinematics.T_world_snakebase(q)
             self._tip_cache = (key, _frozen(T[:3, :3] @ self.plant.tip(float(q[6])) + T[:3, 3]))
-        return RobotState(_frozen(q), self._tip_cache[1], a, c, link_fault(a, c))
+        return RobotState(_frozen(q), self._tip_cache[1], a, c, fault, samples)
+
+    def _checked_q(self, q: FloatArray) -> tuple[FloatArray, str]:
+        """``q`` (shape (7,)) made safe to evaluate, and why the reading forbids motion ("" if it does not).
+
+        A non-finite value shows as its last finite reading; the cable is clamped into the plant's
+        range 0..q_max, silently within ``cable_tolerance_m``, else with a fault naming the value."""
+        reasons = []
+        bad = ~np.isfinite(q)
+        if bad.any():
+            names = [f"arm joint {j + 1}" if j < 6 else "cable position" for j in np.flatnonzero(bad)]
+            reasons.append(f"{', '.join(names)} read {q[bad][0]} (not a finite number)")
+            last = self._last_finite_q
+            q = np.where(bad, 0.0 if last is None else last, q)
+        else:
+            self._last_finite_q = q.copy()
+        q_max = self.plant.params.q_max_m
+        cable = float(q[6])
+        if not 0.0 <= cable <= q_max:
+            if not -self.cable_tolerance_m <= cable <= q_max + self.cable_tolerance_m:
+                reasons.append(f"cable position {cable * 1e3:.4g} mm is outside 0..{q_max * 1e3:g} mm")
+            q = q.copy()
+            q[6] = min(max(cable, 0.0), q_max)
+        return q, "; ".join(reasons)
 
     def command(self, q: FloatArray) -> None:
         """Send ``q`` (shape (7,)): joints to the arm, the cable to its drive."""
@@ -131,10 +195,28 @@ class RobotIO:
         move_arm(np.asarray(q, dtype=float)[:6])
         move_cable(float(q[6]))
 
+    @property
+    def docks_by_hand(self) -> bool:
+        """Whether docking is done by hand here (a simulated world): ``dock_by_hand`` then puts the
+        true shaft in the true hole, and the workstation registers the hole from its model there."""
+        return self._hand_dock is not None
+
+    def dock_by_hand(
+        self, q_nominal: FloatArray, hole_m: FloatArray, axis: FloatArray, insertion_m: float
+    ) -> FloatArray:
+        """Simulation in a world only: dock as the surgeon would, near ``q_nominal`` (the model's docked
+        configuration), into the hole believed at ``hole_m`` along ``axis``; returns the configuration."""
+        if self._hand_dock is None:
+            raise RuntimeError("only a simulated world docks by hand")
+        q = np.asarray(self._hand_dock(q_nominal, hole_m, axis, insertion_m), dtype=float)
+        self.place(q)
+        return q
+
     def hold(self) -> None:
-        """Stop both devices where they are (the arm's servo stops; the cable halts)."""
-        self.arm.hold()
-        self.cable.hold()
+        """Stop both devices where they are (the cable halts; the arm's servo stops). The cable
+        first: its halt only posts a frame, while the arm's servoStop blocks a few periods. Both
+        are told even if the first raises; then the first error is raised."""
+        _each(self.cable.hold, self.arm.hold)
 
     def latch_estop(self) -> str:
         """Latch the e-stop on the robot side too: the drive's quick stop first (it only posts a
@@ -160,9 +242,10 @@ class RobotIO:
         self._latched = {}
 
     def close(self) -> None:
-        self.hold()
-        self.arm.close()
-        self.cable.close()
+        """Hold, then release both links (each step runs even if an earlier one raised). The cable
+        first: its close switches the drive's watch of our heartbeat off, and the arm's close then
+        holds the GIL for about a second (ur_rtde's destructors), which would starve that heartbeat."""
+        _each(self.hold, self.cable.close, self.arm.close)
 
     def motion_refusal(self, q_expected: FloatArray | None = None) -> str | None:
         """Why motion must not be enabled now, or None.
@@ -183,3 +266,15 @@ class RobotIO:
                     f"(tolerance {np.degrees(self.q_tolerance_rad):.2f}°)"
                 )
         return None
+
+
+def _each(*steps: Callable[[], None]) -> None:
+    """Run every step; then raise the first step's exception, if any (a device left running is worse)."""
+    first: Exception | None = None
+    for step in steps:
+        try:
+            step()
+        except Exception as exc:
+            first = first or exc
+    if first is not None:
+        raise first

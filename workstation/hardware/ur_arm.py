@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from workstation.core import FloatArray, scheduled
-from workstation.hardware.base import ArmState, LinkState
+from workstation.hardware.base import ArmState, GapMeter, LinkState
 from workstation.hardware.ur_arm_config import UrArmConfig
 from workstation.hardware.ur_link import HangupWatch, probe, set_tcp_nodelay
 from workstation.hardware.ur_protocol import (
@@ -39,6 +39,9 @@ from workstation.hardware.ur_protocol import (
 
 OFFSET_DRIFT = 1e-4
 """How fast the estimated clock offset may grow [s/s] (covers 100 ppm of controller clock drift)."""
+
+#: How long ``close`` waits for servoStop + stopScript to be answered [s].
+CLOSE_TIMEOUT_S = 2.0
 
 RECEIVE_VARIABLES = ["timestamp", "actual_q", "robot_mode", "safety_mode", "runtime_state"]
 """The fields the receive interface asks for (a short recipe: less to parse at 500 Hz)."""
@@ -131,6 +134,8 @@ class UrRtdeArm:
         self.nodelay_sockets = 0
         """How many of ur_rtde's RTDE sockets got TCP_NODELAY at the last connect (2 expected)."""
         self._hangup = HangupWatch([])  # ur_rtde's RTDE sockets, polled for a hang-up (connect sets it)
+        self.gaps = GapMeter(config.late_after_s)
+        """Late RTDE packages (episodes) and the largest age of the newest one, while the link was up."""
         self.controller_version = ""
         """The PolyScope version the dashboard reports (e.g. "5.11.0.108249"), once connected."""
 
@@ -151,6 +156,7 @@ class UrRtdeArm:
         with self._lock:
             self._first_target = True
             self._link_lost = False
+            self.gaps.settle()
             if fault:
                 self._fault = fault
                 self._link = LinkState.FAULT
@@ -276,7 +282,10 @@ class UrRtdeArm:
         with self._lock:
             now = time.monotonic()
             if self._rtde_r is not None and self._link != LinkState.CONNECTING:
+                up = self._link in (LinkState.READY, LinkState.MOVING)
                 why = self._refresh_locked(now)
+                if up:
+                    self.gaps.observe(now - self._stamp_s)
                 if why and self._link in (LinkState.READY, LinkState.MOVING):
                     self._set_fault(why, link_lost=why.startswith(("link", "no data", "reading")))
                 elif why.startswith("robot safety mode") and self._fault.startswith(_REFUSED):
@@ -291,6 +300,8 @@ class UrRtdeArm:
                 fault=self._fault,
                 robot_mode=self._robot_mode,
                 safety_mode=self._safety_mode,
+                late=self.gaps.late,
+                gap_max_s=self.gaps.gap_max_s,
             )
 
     def _refresh_locked(self, now: float) -> str:
@@ -320,8 +331,10 @@ class UrRtdeArm:
             if self._offset_s is not None and self._last_ts is not None:
                 self._stamp_s = self._last_ts + self._offset_s
             age = now - self._stamp_s
-            if age > self.config.stale_periods * self.config.period_s:
-                return f"no data from the robot for {age * 1e3:.1f} ms"
+            if age > self.config.lost_after_s:
+                return (
+                    f"no data from the robot for {age * 1e3:.1f} ms (lost after {self.config.lost_after_s * 1e3:g} ms)"
+                )
         except (RuntimeError, OSError) as exc:
             return f"reading the robot state failed: {exc}"
         if self._safety_mode != "normal":
@@ -457,7 +470,8 @@ class UrRtdeArm:
     def reset(self) -> None:
         """Try to clear a fault. Blocks (up to a reconnect: seconds).
 
-        Lost link → close and connect again. Connected → unlock a protective stop (dashboard
+        Lost link → reconnect the same interfaces (``_reconnect``; new ones if it never
+        connected). Connected → unlock a protective stop (dashboard
         ``unlock protective stop``; the real controller accepts it only 5 s after the stop), close
         the safety popup, restart the control script if it is not running (ur_rtde
         ``reuploadScript``), set the watchdog again. Leaves READY or FAULT with the reason.
@@ -469,7 +483,10 @@ class UrRtdeArm:
                 alive = alive and r is not None and c is not None and r.isConnected() and c.isConnected()
             except (RuntimeError, OSError):
                 alive = False
-        if not alive:  # fresh interfaces: ur_rtde's own background reconnect is not relied on
+        if not alive and r is not None and c is not None and dash is not None:
+            self._reconnect(r, c, dash)  # the same interfaces: their reconnect() releases the GIL
+            return
+        if not alive:  # never connected: new interfaces (their constructors hold the GIL)
             # Drop our references first: ur_rtde's destructors disconnect (sleeping with the
             # GIL held); that must happen inside the teardown, not later when these locals go.
             del r, c, dash
@@ -485,6 +502,50 @@ class UrRtdeArm:
             why = fault or self._refresh_locked(time.monotonic())
             if why:
                 self._set_fault(why)
+
+    def _reconnect(self, r: Any, c: Any, dash: Any) -> None:
+        """A lost link back on the same interfaces: ``reconnect()`` of both (ur_rtde's methods release
+        the GIL; its constructors hold it for 20–130 ms and its destructors for 0.5 s each, which
+        would stall the control loop), the dashboard again, the watchdog, fresh socket watches.
+        Leaves READY or FAULT with the reason, like ``connect()``."""
+        cfg = self.config
+        with self._lock:
+            self._link = LinkState.CONNECTING
+            self._fault = ""
+            self._link_lost = False
+        fault = ""
+        for port in (DASHBOARD_PORT, RTDE_PORT, SCRIPT_PORT):
+            fault = fault or probe(cfg.host, port, cfg.connect_timeout_s) or ""
+        if not fault:
+            try:
+                with contextlib.suppress(RuntimeError, OSError):
+                    dash.disconnect()
+                _stop_receive_threads(r, c)
+                dash.connect(int(cfg.connect_timeout_s * 1000))
+                if not (r.reconnect() and c.reconnect()):
+                    fault = "reconnect failed (ur_rtde reconnect() returned False)"
+                elif not c.setWatchdog(float(cfg.watchdog_min_hz)):
+                    fault = "the robot refused setWatchdog (control script not running?)"
+            except (RuntimeError, OSError, ValueError) as exc:
+                fault = f"reconnect failed: {exc}"
+        if not fault:
+            fds = set_tcp_nodelay(cfg.host, RTDE_PORT)
+            self.nodelay_sockets = len(fds)
+            with self._lock:
+                self._hangup = HangupWatch(fds)
+                self._last_ts = None
+                self._offset_s = None
+            self._start_keepalive()
+            fault = self._await_receive_stream()
+        with self._lock:
+            self._first_target = True
+            self.gaps.settle()
+            if fault:
+                self._link = LinkState.READY  # so that _set_fault latches it
+                self._set_fault(fault, link_lost=True)
+            else:
+                self._fault = ""
+                self._link = LinkState.READY
 
     def _recover(self, r: Any, c: Any, dash: Any) -> str:
         deadline = time.monotonic() + self.config.connect_timeout_s
@@ -512,15 +573,39 @@ class UrRtdeArm:
         return ""
 
     def close(self) -> None:
-        """servoStop + stopScript, then disconnect everything (safe in any state; blocks while ur_rtde disconnects)."""
+        """servoStop + stopScript, then disconnect everything (safe in any state; blocks while ur_rtde
+        disconnects). The two calls wait for the robot's answer, which a controller that stopped
+        answering on an open socket never gives: they get ``CLOSE_TIMEOUT_S`` on a helper thread,
+        then the links are dropped anyway (the robot's RTDE watchdog stops the arm)."""
+
+        def stop_program(c: Any) -> None:
+            with contextlib.suppress(RuntimeError, OSError):
+                if c is not None and c.isConnected() and c.isProgramRunning():  # else nothing would answer
+                    c.servoStop()
+                    c.stopScript()
+
         with self._lock:
-            try:
-                if self._rtde_c is not None and self._rtde_c.isConnected():
-                    self._rtde_c.servoStop()
-                    self._rtde_c.stopScript()
-            except (RuntimeError, OSError):
-                pass
+            helper = threading.Thread(target=stop_program, args=(self._rtde_c,), name="ur-close", daemon=True)
+        helper.start()
+        helper.join(CLOSE_TIMEOUT_S)  # a stuck helper keeps its reference to the interface
+        del helper
         self._teardown()
         with self._lock:
             self._link = LinkState.DISCONNECTED
             self._fault = ""
+
+
+def _stop_receive_threads(*interfaces: Any) -> None:
+    """``disconnect()`` each ur_rtde interface, in parallel (each joins its receive thread, then
+    sleeps 0.5 s; the GIL is released). Their ``reconnect()`` starts a new receive thread without
+    stopping the old one, which may still be reading the socket that reconnect replaces (a crash)."""
+
+    def stop(i: Any) -> None:
+        with contextlib.suppress(RuntimeError, OSError):
+            i.disconnect()
+
+    threads = [threading.Thread(target=stop, args=(i,), name="ur_rtde-disconnect") for i in interfaces]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()

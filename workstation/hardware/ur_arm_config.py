@@ -2,7 +2,9 @@
 
 Each tolerance and timeout has a physical bound, so a config cannot switch a check off: the
 first-target and enable tolerance ``Q_TOLERANCE_MAX_RAD``, the longest trusted silence of the
-RTDE stream and of the robot-side watchdog ``SILENCE_MAX_S``.
+RTDE stream ``LOST_AFTER_MAX_S`` and of the robot-side watchdog ``SILENCE_MAX_S``. The stream is
+judged by time: a package more than ``LATE_PERIODS`` periods old is *late* (counted), a stream
+silent for ``lost_after_s`` is *lost* (FAULT).
 """
 
 from __future__ import annotations
@@ -15,7 +17,14 @@ Q_TOLERANCE_MAX_RAD = 0.05
 off is not the robot, and no servo should jump that far in one period)."""
 
 SILENCE_MAX_S = 0.5
-"""Longest silence [s] a config may allow: ``stale_periods`` periods and ``1 / watchdog_min_hz``."""
+"""Longest silence [s] of the workstation's input the robot-side watchdog may allow (``1 / watchdog_min_hz``)."""
+
+LOST_AFTER_MAX_S = 0.1
+"""Longest ``lost_after_s`` [s]: the loop commands from the newest measured state, so this is how
+long the arm may move unseen (at the tip speed limit of 5 mm/s, 0.5 mm: the order of the RCM's ε)."""
+
+LATE_PERIODS = 2.0
+"""The newest RTDE package older than this many stream periods is *late*: at least one was missed."""
 
 CONNECT_TIMEOUT_MAX_S = 60.0
 """Longest ``connect_timeout_s`` [s]: a handshake that blocks longer is a hang."""
@@ -35,8 +44,10 @@ class UrArmConfig:
             In [1 / ``SILENCE_MAX_S``, rate_hz]. While the link is READY (not streaming) the driver's keep-alive thread
             kicks it every two periods; while MOVING only ``command()`` does, so a stalled loop
             trips it.
-        stale_periods: FAULT when no RTDE package arrived for this many control periods (≥ 1, and
-            at most ``SILENCE_MAX_S`` long).
+        lost_after_s: the RTDE stream silent for longer than this is a lost link (FAULT) [s], in
+            (2 periods, ``LOST_AFTER_MAX_S``]. Shorter silences are *late* packages: counted
+            (``UrRtdeArm.late_count``, ``gap_max_s``), not a fault; the robot-side watchdog stays
+            the backstop. The default (50 ms, 25 periods at 500 Hz) holds on a busy ordinary PC.
         connect_timeout_s: bound on the reachability probe and the dashboard connect [s], in
             (0, ``CONNECT_TIMEOUT_MAX_S``].
         q_tolerance_rad: the largest |actual_q − model q| per joint that still allows enabling
@@ -55,7 +66,7 @@ class UrArmConfig:
     lookahead_time_s: float = 0.1
     gain: float = 300.0
     watchdog_min_hz: float = 10.0
-    stale_periods: int = 2
+    lost_after_s: float = 0.05
     connect_timeout_s: float = 5.0
     q_tolerance_rad: float = 0.01
     rt_priority: int = 0
@@ -75,12 +86,16 @@ class UrArmConfig:
                 f"watchdog_min_hz must be in [{min_hz:g}, rate_hz={self.rate_hz:g}] Hz (the robot stops after "
                 f"at most {SILENCE_MAX_S:g} s without input), got {self.watchdog_min_hz!r}"
             )
-        most = int(SILENCE_MAX_S * self.rate_hz + 1e-9)
-        sp = self.stale_periods
-        if isinstance(sp, bool) or not isinstance(sp, int) or not 1 <= sp <= most:
+        lo = LATE_PERIODS / self.rate_hz
+        la = self.lost_after_s
+        if (
+            isinstance(la, bool)
+            or not isinstance(la, int | float)
+            or not (math.isfinite(la) and lo < la <= LOST_AFTER_MAX_S)
+        ):
             raise ValueError(
-                f"stale_periods must be an integer in 1..{most} (at most {SILENCE_MAX_S:g} s at {self.rate_hz:g} Hz), "
-                f"got {sp!r}"
+                f"lost_after_s must be in ({lo:g}, {LOST_AFTER_MAX_S:g}] s (above {LATE_PERIODS:g} periods; at most "
+                f"{LOST_AFTER_MAX_S:g} s of motion unseen), got {la!r}"
             )
         if not (math.isfinite(self.connect_timeout_s) and 0 < self.connect_timeout_s <= CONNECT_TIMEOUT_MAX_S):
             raise ValueError(
@@ -98,3 +113,8 @@ class UrArmConfig:
     def period_s(self) -> float:
         """Control period = servoJ ``dt`` [s]."""
         return 1.0 / self.rate_hz
+
+    @property
+    def late_after_s(self) -> float:
+        """The newest package older than this is late [s] (``LATE_PERIODS`` periods)."""
+        return LATE_PERIODS * self.period_s

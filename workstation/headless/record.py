@@ -24,10 +24,10 @@ from typing import Any, cast
 
 import numpy as np
 
-from workstation.core import DEFAULT_ANATOMY, Anatomy, Snapshot
+from workstation.core import COVERAGE_COLUMN, DEFAULT_ANATOMY, Anatomy, ClosedSurface, Snapshot
 from workstation.headless.scenario import Scenario
 from workstation.kinematics import RobotModel, load_default
-from workstation.recording import MCAP_NAME, VISER_NAME, TelemetryWriter
+from workstation.recording import MCAP_NAME, VISER_NAME, TelemetryWriter, load_coverage_grid
 
 #: Holder recorded in the simulated snapshots.
 SIM_HOLDER = "simulate"
@@ -57,6 +57,7 @@ def snapshots_from_frames(scenario: Scenario, data: dict[str, np.ndarray]) -> li
     pts = np.vstack([path, path[:1]]) if scenario.closed else path
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
     hole = hole_of_entry(r)
+    fixtures = ",".join(scenario.fixture_spec().names())
     n = len(data["t_s"])
     out: list[Snapshot] = []
     held = 0
@@ -108,15 +109,24 @@ def snapshots_from_frames(scenario: Scenario, data: dict[str, np.ndarray]) -> li
                 tip_speed_m_s=settings.tip_speed_max_m_s,
                 held_steps=held,
                 path_id=1,
+                tip_outside_lesion_m=float(data["tip_outside_lesion_m"][k]),
+                fixtures=fixtures,
             )
         )
     return out
 
 
 def write_telemetry(
-    scenario: Scenario, snaps: list[Snapshot], out: Path, progress: Callable[[str], None] | None = None
+    scenario: Scenario,
+    snaps: list[Snapshot],
+    out: Path,
+    progress: Callable[[str], None] | None = None,
+    coverage: np.ndarray | None = None,
+    grid: dict[str, Any] | None = None,
 ) -> Path:
-    """Write the snapshots (and the scenario's path) to ``out / telemetry.mcap``."""
+    """Write the snapshots (and the scenario's path) to ``out / telemetry.mcap``; with ``coverage`` (the
+    ``frames.csv`` column) and its ``grid`` (``recording.load_coverage_grid``) also ``/coverage`` at every
+    frame where it changed, the masks at the end (so the export equals ``frames.csv``)."""
     path = out / MCAP_NAME
     meta = {
         "source": "simulate",
@@ -128,8 +138,11 @@ def write_telemetry(
     w = TelemetryWriter(path, epoch_ns=time.time_ns(), metadata=meta)
     try:
         w.write_path(0.0, 1, scenario.path_array().tolist(), scenario.speed_m_s, scenario.closed)
+        cov = _coverage_messages(snaps, coverage, grid) if coverage is not None and grid is not None else {}
         for i, s in enumerate(snaps):
             w.write(s)
+            if i in cov:
+                w.write_coverage(s.t_s, cov[i])
             w.maybe_flush()
             if progress is not None and i % 5000 == 4999:
                 progress(f"telemetry: {i + 1}/{len(snaps)} frames")
@@ -138,13 +151,45 @@ def write_telemetry(
     return path
 
 
+def _coverage_messages(snaps: list[Snapshot], coverage: np.ndarray, grid: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    """``CoverageTracker.status``-like dicts of the frames where the coverage changed (and the first and
+    last, the last with the masks), by frame index."""
+    inside, covered = np.asarray(grid["inside"], dtype=bool), np.asarray(grid["covered"], dtype=bool)
+    n_voxels = int(inside.sum())
+    cov = np.asarray(coverage, dtype=float)
+    change = np.flatnonzero(np.concatenate([[True], cov[1:] != cov[:-1]]))
+    out: dict[int, dict[str, Any]] = {}
+    for k in sorted({*change.tolist(), len(cov) - 1}):
+        out[k] = {
+            "seq": snaps[k].seq,
+            "fraction": float(cov[k]),
+            "n_covered": int(round(float(cov[k]) * n_voxels)),
+            "n_voxels": n_voxels,
+            "voxel_m": float(grid["voxel_m"]),
+            "radius_m": float(grid["radius_m"]),
+            "hole_index": snaps[k].hole_index,
+            "shape": [int(v) for v in inside.shape],
+            "origin_m": [float(v) for v in grid["origin_m"]],
+        }
+    last = out[len(cov) - 1]
+    last["covered_mask"], last["inside_mask"] = (
+        np.packbits(covered.ravel()).tobytes(),
+        np.packbits(inside.ravel()).tobytes(),
+    )
+    return out
+
+
 class _ReplaySource:
     """What ``SceneViewer`` reads from a service, for snapshots that are replayed, not computed."""
 
-    def __init__(self, first: Snapshot, anatomy: Anatomy) -> None:
-        from workstation.control import ControllerSettings
+    def __init__(
+        self, first: Snapshot, anatomy: Anatomy, lesion: ClosedSurface | None = None, fixtures: Any = None
+    ) -> None:
+        from workstation.control import ControllerSettings, FixtureSpec
 
         self.anatomy = anatomy
+        self.lesion = lesion
+        self.fixtures = FixtureSpec() if fixtures is None else fixtures  # the run's (planes are drawn)
         self.holes = anatomy.holes()
         self.model = RobotModel(load_default())
         self.settings = ControllerSettings()
@@ -174,7 +219,7 @@ def record_scene(
 
     server = viser.ViserServer(host="127.0.0.1", port=0, label="SDM replay", verbose=False)
     try:
-        src = _ReplaySource(snaps[0], DEFAULT_ANATOMY)
+        src = _ReplaySource(snaps[0], DEFAULT_ANATOMY, scenario.lesion_surface(), scenario.fixture_spec())
         viewer = SceneViewer(server, cast(ControlPort, src), lesion_path=scenario.lesion_path())
         ser = server.get_scene_serializer()
         frame_s = 1.0 / scene_hz
@@ -207,7 +252,9 @@ def record_simulation(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     snaps = snapshots_from_frames(scenario, data)
-    mcap_path = write_telemetry(scenario, snaps, out, progress)
+    coverage = data.get(COVERAGE_COLUMN)
+    grid = load_coverage_grid(out) if coverage is not None else None
+    mcap_path = write_telemetry(scenario, snaps, out, progress, coverage, grid)
     result: dict[str, Any] = {"mcap": str(mcap_path), "mcap_bytes": mcap_path.stat().st_size}
     if scene:
         vpath = out / VISER_NAME

@@ -10,6 +10,11 @@ and an ``l_hat`` column are ignored). Fitted in millimetres for conditioning, st
 
 The order ``n`` is the smallest of 2..8 whose K-fold held-out error is within one standard
 error of the best. Residuals are 3-D tip distances in mm. Details: ``docs/kinematics.md``.
+
+Data recorded in order with a ``direction`` column (``workstation characterize``: loading and
+unloading sweeps) give a direction-dependent model (``fit_directional``): the cable's backlash,
+friction width and transition (``hysteresis``) by a search on the x residual, then the curve of
+the bend's cable coordinate as above.
 """
 
 from __future__ import annotations
@@ -22,10 +27,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize
 
 from workstation.core import FloatArray
-from workstation.kinematics.snake import Q_SDM_MAX_M, SNAKE_LENGTH_M, SnakeModel
+from workstation.kinematics.hysteresis import CableHysteresis, HysteresisParams
+from workstation.kinematics.snake import Q_SDM_MAX_M, SNAKE_LENGTH_M, DirectionalSnakeModel, SnakeModel
 
 REQUIRED_COLUMNS = ("q_sdm_m", "tip_x_m", "tip_y_m", "tip_z_m")
 #: Fewest usable rows: 3 sines (9 parameters) + up to 9 Bernstein coefficients, plus margin.
@@ -54,6 +60,8 @@ class CharacterizationData:
     tip_y_m: FloatArray
     tip_z_m: FloatArray
     source: str = ""
+    #: +1 loading / −1 unloading per row (rows in the order measured), if the data have the column.
+    direction: FloatArray | None = None
 
     def __len__(self) -> int:
         return int(self.q_sdm_m.shape[0])
@@ -103,8 +111,10 @@ def load_characterization(csv_path: str | Path, q_max_m: float = Q_SDM_MAX_M) ->
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
         raise CharacterizationError(f"{path}: missing column(s) {', '.join(missing)} (header: {','.join(header)})")
-    index = [header.index(c) for c in REQUIRED_COLUMNS]
-    values = np.empty((len(rows) - 1, len(REQUIRED_COLUMNS)))
+    with_direction = "direction" in header
+    columns = (*REQUIRED_COLUMNS, "direction") if with_direction else REQUIRED_COLUMNS
+    index = [header.index(c) for c in columns]
+    values = np.empty((len(rows) - 1, len(columns)))
     for r, (row, (line_no, _)) in enumerate(zip(rows[1:], lines[1:], strict=True)):
         if len(row) != len(header):
             raise CharacterizationError(f"{path}:{line_no}: expected {len(header)} fields, got {len(row)}")
@@ -114,9 +124,10 @@ def load_characterization(csv_path: str | Path, q_max_m: float = Q_SDM_MAX_M) ->
                 v = float(cell)
             except ValueError:
                 v = math.nan
-            if not math.isfinite(v):
-                name = REQUIRED_COLUMNS[j]
-                raise CharacterizationError(f"{path}:{line_no}: column {name} is not a finite number: {cell!r}")
+            if not math.isfinite(v) or (columns[j] == "direction" and v not in (-1.0, 1.0)):
+                name = columns[j]
+                what = "+1 or -1" if name == "direction" else "a finite number"
+                raise CharacterizationError(f"{path}:{line_no}: column {name} is not {what}: {cell!r}")
             values[r, j] = v
     if values.shape[0] < MIN_ROWS:
         raise CharacterizationError(f"{path}: only {values.shape[0]} data rows, need at least {MIN_ROWS}")
@@ -136,6 +147,7 @@ def load_characterization(csv_path: str | Path, q_max_m: float = Q_SDM_MAX_M) ->
         tip_y_m=values[:, 2].copy(),
         tip_z_m=values[:, 3].copy(),
         source=str(path),
+        direction=values[:, 4].copy() if with_direction else None,
     )
 
 
@@ -394,6 +406,123 @@ def fit_snake_model(csv_path: str | Path) -> tuple[SnakeModel, FitReport]:
     return fit_data(load_characterization(csv_path))
 
 
+@dataclass(frozen=True)
+class DirectionalFitReport:
+    """Figures of a direction-dependent fit: its curve's ``FitReport`` and the residuals [mm] of the
+    one-curve model (fitted to the same data, ignoring the direction) and of the directional one."""
+
+    curve: FitReport
+    hysteresis: HysteresisParams
+    one_curve_rms_mm: float
+    one_curve_max_mm: float
+    rms_residual_mm: float
+    max_residual_mm: float
+
+
+def _x_rss(params_mm: FloatArray, q_mm: FloatArray, x_mm: FloatArray, q_max_mm: float, n: int) -> float:
+    """RSS [mm²] of ``x`` against the best Bernstein curve of order ``n`` in the bend's cable
+    coordinate, with the hysteresis ``(b, h, λ)`` [mm] run along the measured order of ``q``."""
+    b, h, lam = (abs(float(v)) for v in params_mm)
+    op = CableHysteresis(HysteresisParams(min(b, 5.0) * 1e-3, min(h, 5.0) * 1e-3, min(lam, 5.0) * 1e-3), q_mm[0] * 1e-3)
+    q_bend = op.run(q_mm * 1e-3) * 1e3
+    basis = _bernstein_basis(1.0 - q_bend / q_max_mm, n)
+    beta, *_ = np.linalg.lstsq(basis, x_mm, rcond=None)
+    return float(np.sum((basis @ beta - x_mm) ** 2))
+
+
+def fit_hysteresis(data: CharacterizationData, q_max_m: float = Q_SDM_MAX_M, order: int = 5) -> HysteresisParams:
+    """The cable's backlash ``b``, friction width ``h`` and transition ``λ`` (``hysteresis``) that
+    best explain the measured x along the recorded sequence: a grid, then Nelder–Mead."""
+    q_mm, x_mm, q_max_mm = data.q_sdm_m * 1e3, data.tip_x_m * 1e3, q_max_m * 1e3
+    grid = [
+        (b, h, r * h)
+        for b in (0.0, 0.1, 0.2, 0.3, 0.45)
+        for h in (0.0, 0.1, 0.2, 0.3, 0.45, 0.6)
+        for r in (0.5, 1.0, 2.0)
+        if h > 0 or r == 1.0
+    ]
+    start = min(grid, key=lambda p: _x_rss(np.array(p), q_mm, x_mm, q_max_mm, order))
+    res = minimize(
+        _x_rss,
+        np.array(start) + 0.01,
+        args=(q_mm, x_mm, q_max_mm, order),
+        method="Nelder-Mead",
+        options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 600},
+    )
+    b, h, lam = (min(abs(float(v)), 5.0) * 1e-3 for v in res.x)
+    return HysteresisParams(b, h, lam if h > 0 else 0.0, q_max_m)
+
+
+def _one_curve_error_mm(data: CharacterizationData, n: int, q_max_m: float) -> FloatArray:
+    """Residuals [mm] of the one-curve model of order ``n`` fitted to ``data`` ignoring the direction
+    (the comparison a direction-dependent fit reports). Shape (m,)."""
+    q_mm, x_mm, y_mm, z_mm = (a * 1e3 for a in (data.q_sdm_m, data.tip_x_m, data.tip_y_m, data.tip_z_m))
+    beta, sines = _fit_mm(q_mm, x_mm, z_mm, n, q_max_m * 1e3, _scale(x_mm, z_mm), n_starts=8)
+    return _tip_error_mm(q_mm, x_mm, y_mm, z_mm, beta, sines, q_max_m * 1e3)
+
+
+def fit_directional(
+    data: CharacterizationData,
+    orders: tuple[int, ...] = ORDERS,
+    k_folds: int = K_FOLDS,
+    q_max_m: float = Q_SDM_MAX_M,
+) -> tuple[DirectionalSnakeModel, DirectionalFitReport]:
+    """The direction-dependent model of data recorded in order (``direction`` column): the
+    hysteresis (``fit_hysteresis``), then the curve of the bend's cable coordinate (``fit_data``)."""
+    if data.direction is None:
+        raise CharacterizationError(
+            f"{data.source or 'data'}: no direction column: the rows must be loading and unloading sweeps in order"
+        )
+    if np.all(data.direction > 0) or np.all(data.direction < 0):
+        raise CharacterizationError(
+            f"{data.source or 'data'}: only one direction: a direction-dependent fit needs loading and unloading sweeps"
+        )
+    hyst = fit_hysteresis(data, q_max_m)
+    q_bend = CableHysteresis(hyst, float(data.q_sdm_m[0])).run(data.q_sdm_m)
+    bent = CharacterizationData(q_bend, data.tip_x_m, data.tip_y_m, data.tip_z_m, data.source)
+    curve, rep = fit_data(bent, orders, k_folds, q_max_m)
+    one_err = _one_curve_error_mm(data, rep.order, q_max_m)
+    err = (
+        np.linalg.norm(
+            np.array([curve.tip_vector(float(q)) for q in q_bend])
+            - np.column_stack([data.tip_x_m, data.tip_y_m, data.tip_z_m]),
+            axis=1,
+        )
+        * 1e3
+    )
+    report = DirectionalFitReport(
+        curve=rep,
+        hysteresis=hyst,
+        one_curve_rms_mm=float(np.sqrt(np.mean(one_err**2))),
+        one_curve_max_mm=float(one_err.max()),
+        rms_residual_mm=float(np.sqrt(np.mean(err**2))),
+        max_residual_mm=float(err.max()),
+    )
+    meta = {
+        **curve.meta,
+        "fitted_by": "workstation.kinematics.calibration.fit_directional",
+        "fit_rms_residual_mm": report.rms_residual_mm,
+        "fit_max_residual_mm": report.max_residual_mm,
+        "one_curve_rms_residual_mm": report.one_curve_rms_mm,
+    }
+    return DirectionalSnakeModel(curve, hyst, meta), report
+
+
+def format_directional_report(report: DirectionalFitReport) -> str:
+    """The directional fit's figures: the hysteresis, the curve's order table and both residuals."""
+    h = report.hysteresis
+    return "\n".join(
+        [
+            f"cable hysteresis: backlash {h.backlash_m * 1e3:.3f} mm, friction width {h.hysteresis_m * 1e3:.3f} mm, "
+            f"transition {h.transition_m * 1e3:.3f} mm",
+            format_report(report.curve),
+            f"one-curve model on the same data (n = {report.curve.order}): RMS {report.one_curve_rms_mm:.4f} mm, "
+            f"max {report.one_curve_max_mm:.4f} mm",
+            f"direction-dependent model: RMS {report.rms_residual_mm:.4f} mm, max {report.max_residual_mm:.4f} mm",
+        ]
+    )
+
+
 def format_report(report: FitReport) -> str:
     """A short human-readable table of the fit figures."""
     lines = [f"{'n':>3}  {'held-out RMS [mm]':>18}"]
@@ -409,18 +538,26 @@ def format_report(report: FitReport) -> str:
 
 
 def calibrate_main(data: str, out: str) -> int:
-    """``workstation calibrate DATA.csv --out MODEL.json``.
+    """``workstation calibrate DATA.csv --out MODEL.json``: the one-curve model, or the
+    direction-dependent one when the data have a ``direction`` column.
 
     Returns:
         0 on success; 2 on unusable input data or an unwritable output (one ``error: …`` line
         on stderr, no traceback).
     """
+    model: SnakeModel | DirectionalSnakeModel
     try:
-        model, report = fit_snake_model(data)
+        chars = load_characterization(data)
+        if chars.direction is not None:
+            model, dreport = fit_directional(chars)
+            text = format_directional_report(dreport)
+        else:
+            model, report = fit_data(chars)
+            text = format_report(report)
     except CharacterizationError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(format_report(report))
+    print(text)
     try:
         model.save(out)
     except OSError as exc:

@@ -1,7 +1,8 @@
 """The coupled 7-DoF robot: UR5 + actuation unit + straight shaft + snake (report eq. 5–6).
 
 ``q = [θ_1..θ_6 (rad), q_sdm (m)]``. The tool is rigid on the flange (DH frame 6):
-``T_flange_snakebase = Trans_z(L_au + L_shaft)``, the shaft axis ``a = R_world_flange[:, 2]``,
+``T_flange_snakebase = Trans(o) Trans_z(L_au + L_shaft)`` (``o``: a calibrated mount offset, else 0),
+the shaft axis ``a = R_world_flange[:, 2]``,
 the snake bending in the flange x–z plane. With the snake tip ``p_base_tip = (p_x, 0, p_z)``:
 
     p_world_tip = p_world_snakebase + R_world_flange · p_base_tip                 (eq. 5)
@@ -38,12 +39,15 @@ class ToolGeometry:
         shaft_len_m: length of the straight shaft, shaft start → snake base.
         shaft_margin_m: the RCM must stay at least this far inside the shaft's ends.
         outer_diameter_m: tube outer diameter (6 mm).
+        mount_offset_m: the whole tool translated by this in the flange frame (a pivot calibration's
+            correction, ``control.pivot_calibration``; zero: the nominal mount). Shape (3,).
     """
 
     actuation_len_m: float = 0.30
     shaft_len_m: float = 0.09
     shaft_margin_m: float = 0.004
     outer_diameter_m: float = 0.006
+    mount_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def flange_to_snakebase_m(self) -> float:
@@ -52,8 +56,15 @@ class ToolGeometry:
     def T_flange_snakebase(self) -> FloatArray:
         """Pose of the snake base in the flange frame. Shape (4, 4)."""
         T = np.eye(4)
-        T[2, 3] = self.flange_to_snakebase_m
+        T[:3, 3] = self.mount_offset_m
+        T[2, 3] += self.flange_to_snakebase_m
         return T
+
+    @property
+    def offset(self) -> tuple[float, float, float] | None:
+        """``mount_offset_m``, or None when it is zero (the nominal tool: its arithmetic untouched)."""
+        o = self.mount_offset_m
+        return None if o == (0.0, 0.0, 0.0) else (float(o[0]), float(o[1]), float(o[2]))
 
 
 class CoupledState(NamedTuple):
@@ -145,13 +156,32 @@ class RobotModel:
             self._fk_key = key
         return self._fk_val
 
+    def _origin(self, R: tuple[float, ...], fp: tuple[float, float, float]) -> tuple[float, float, float]:
+        """The tool's origin (on the shaft axis, level with the flange) [m]: the flange ``fp``, moved by
+        ``R · mount_offset_m`` when the tool has an offset (``R`` row-major, 9 values)."""
+        o = self.tool.offset
+        if o is None:
+            return fp
+        ox, oy, oz = o
+        return (
+            fp[0] + (R[0] * ox + R[1] * oy + R[2] * oz),
+            fp[1] + (R[3] * ox + R[4] * oy + R[5] * oz),
+            fp[2] + (R[6] * ox + R[7] * oy + R[8] * oz),
+        )
+
+    def _origin_array(self, R: FloatArray, p: FloatArray) -> FloatArray:
+        """``_origin`` of one flange pose (``R`` (3, 3), ``p`` (3,)) or many (``R`` (N, 3, 3), ``p`` (N, 3))."""
+        o = self.tool.offset
+        return p if o is None else p + R @ np.array(o)
+
     def evaluate(self, q: FloatArray) -> CoupledState:
         """Tip position and the 3×7 tip Jacobian at ``q`` (eq. 5–6). No input checks (hot path)."""
         arm = ur5.axes_and_flange(q)
         R = arm.R
         a = R[:, 2]
-        p_s = arm.p + self.tool.actuation_len_m * a
-        p_b = arm.p + self.tool.flange_to_snakebase_m * a
+        p0 = self._origin_array(R, arm.p)
+        p_s = p0 + self.tool.actuation_len_m * a
+        p_b = p0 + self.tool.flange_to_snakebase_m * a
         px, pz, dpx, dpz = self.snake.tip(float(q[6]))
         p_tip = p_b + R[:, 0] * px + R[:, 2] * pz
         J = np.empty((3, 7))
@@ -194,7 +224,7 @@ class RobotModel:
         """
         zs, os_, R, fp = self._fk(q)
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
-        fx, fy, fz = fp
+        fx, fy, fz = self._origin(R, fp)
         ax, ay, az = r02, r12, r22
         la = self.tool.actuation_len_m
         lb = self.tool.flange_to_snakebase_m
@@ -295,6 +325,7 @@ class RobotModel:
             raise KinematicsError(f"qs must have shape (N, 7), got {qs.shape}")
         R, p = ur5.flange_poses(qs)
         a = R[:, :, 2]
+        p = self._origin_array(R, p)
         p_s = p + self.tool.actuation_len_m * a
         p_b = p + self.tool.flange_to_snakebase_m * a
         tips = np.array([self.snake.tip(float(v))[:2] for v in qs[:, 6]]).reshape(-1, 2)
@@ -309,7 +340,7 @@ class RobotModel:
         Jacobians: the arc length of the shaft point closest to ``r`` from the shaft start."""
         arm = ur5.axes_and_flange(q)
         a = arm.R[:, 2]
-        p_s = arm.p + self.tool.actuation_len_m * a
+        p_s = self._origin_array(arm.R, arm.p) + self.tool.actuation_len_m * a
         return float((r_world - p_s) @ a)
 
     def rcm_distance(self, q: FloatArray, r_world: FloatArray) -> float:
@@ -319,6 +350,7 @@ class RobotModel:
     def rcm_distance_and_tip(self, q: FloatArray, r_world: FloatArray) -> tuple[float, FloatArray]:
         """``(distance from r to the shaft axis [m], model tip [m])`` at ``q``, from the FK alone."""
         _, _, R, fp = self._fk(q)
+        fp = self._origin(R, fp)
         ax, ay, az = R[2], R[5], R[8]
         wx, wy, wz = float(r_world[0]) - fp[0], float(r_world[1]) - fp[1], float(r_world[2]) - fp[2]
         s = wx * ax + wy * ay + wz * az

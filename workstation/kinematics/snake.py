@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from workstation.core import FloatArray
+from workstation.kinematics.hysteresis import HysteresisParams
 
 #: Cable range [m] (report eq. 9).
 Q_SDM_MAX_M = 0.009
@@ -187,3 +188,70 @@ DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "assets" / "snake" / 
 def load_default() -> SnakeModel:
     """The shipped fitted model (``assets/snake/model.json``)."""
     return SnakeModel.load(DEFAULT_MODEL_PATH)
+
+
+DIRECTIONAL_KIND = "bernstein-sines-hysteresis"
+
+
+@dataclass(frozen=True)
+class DirectionalSnakeModel:
+    """A direction-dependent snake model: the fitted curve of the bend's cable coordinate and the
+    cable's hysteresis (``hysteresis.CableHysteresis``: backlash, friction) before it.
+
+    ``p_base_tip = curve(q_bend)``, ``q_bend = H(q_sdm history)``: loading, the tip lags the motor;
+    unloading, it leads. The controller linearizes ``curve`` at the motor's ``q`` and corrects the
+    tip it tracks by ``curve(q_bend) − curve(q)`` (``control.tip_feedback``).
+
+    Attributes:
+        curve: the one-curve model, in the bend's cable coordinate.
+        hysteresis: the fitted backlash, friction width and transition [m].
+        meta: provenance and fit figures.
+    """
+
+    curve: SnakeModel
+    hysteresis: HysteresisParams
+    meta: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        h = self.hysteresis
+        return {
+            "model": DIRECTIONAL_KIND,
+            "units": "m",
+            "hysteresis": {"backlash_m": h.backlash_m, "hysteresis_m": h.hysteresis_m, "transition_m": h.transition_m},
+            "curve": self.curve.to_dict(),
+            "meta": self.meta,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DirectionalSnakeModel:
+        if not isinstance(data, dict) or data.get("model") != DIRECTIONAL_KIND:
+            raise SnakeModelError(f"model: expected {DIRECTIONAL_KIND!r}, got {data.get('model')!r}")
+        curve = SnakeModel.from_dict(data.get("curve"))  # type: ignore[arg-type]
+        try:
+            h = data["hysteresis"]
+            hyst = HysteresisParams(
+                float(h["backlash_m"]), float(h["hysteresis_m"]), float(h["transition_m"]), curve.q_max_m
+            )
+        except KeyError as exc:
+            raise SnakeModelError(f"snake model is missing the field hysteresis.{exc.args[0]}") from None
+        except (TypeError, ValueError) as exc:
+            raise SnakeModelError(f"snake model has a malformed hysteresis: {exc}") from None
+        return cls(curve, hyst, dict(data.get("meta", {})))
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+
+def load_snake_model(path: str | Path) -> SnakeModel | DirectionalSnakeModel:
+    """A model file as written by ``workstation calibrate``: the one-curve or the direction-dependent model."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise SnakeModelError(f"snake model file not found: {path}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise SnakeModelError(f"snake model {path} is not valid JSON: {exc}") from None
+    except OSError as exc:
+        raise SnakeModelError(f"cannot read snake model {path}: {exc}") from None
+    if isinstance(data, dict) and data.get("model") == DIRECTIONAL_KIND:
+        return DirectionalSnakeModel.from_dict(data)
+    return SnakeModel.from_dict(data)

@@ -30,8 +30,12 @@ from typing import Any
 import canopen
 from canopen.objectdictionary import ODVariable
 
+from workstation.core import try_fifo
 from workstation.hardware import cia402 as c
 from workstation.peers.cable_drive import DriveModel, PeerStats
+
+#: A model tick this late [s] means the peer's process was not running (``_check_heartbeat``).
+STALL_S = 0.02
 
 
 class _PeerNetwork(canopen.Network):
@@ -254,10 +258,16 @@ class CablePeer:
             self._hb_last = time.monotonic()
             self._hb_lost = False
 
-    def _check_heartbeat(self, now: float) -> None:
+    def _check_heartbeat(self, now: float, dt: float = 0.0) -> None:
         """Tick: a heartbeat gap beyond the consumer time is a heartbeat event: EMCY 0x8130 and the
-        abort connection option 0x6007 (the model's reaction), once per gap."""
+        abort connection option 0x6007 (the model's reaction), once per gap.
+
+        A tick ``dt`` [s] after the last one, more than ``STALL_S`` late, means this process was not
+        running (a shared machine): the heartbeats meanwhile may still be unread in its socket, so
+        that time is not counted against the master (a real drive's timer runs on its own CPU)."""
         with self._lock:
+            if self._hb_last is not None and dt > STALL_S:
+                self._hb_last += dt - self.tick_s
             if self._hb_last is None or self._hb_lost or now - self._hb_last <= self._hb_time_s:
                 return
             self._hb_lost = True
@@ -333,7 +343,7 @@ class CablePeer:
         if self._pdo_dirty and operational:
             self._pdo_dirty = False
             self._reload_pdos()
-        self._check_heartbeat(now)  # a drive watches its master even when unplugged or pre-operational
+        self._check_heartbeat(now, dt)  # a drive watches its master even when unplugged or pre-operational
         with self._lock:
             self._model.move(now, dt)
             sw = self._model.statusword()
@@ -395,7 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.epilog = (
         "Peer-only test hooks: SIGUSR1 injects a fault (--fault-code), SIGUSR2 toggles silence (the node stops "
-        "talking and listening, as if unplugged). SIGTERM/SIGINT exit and print a JSON summary line."
+        "talking and listening, as if unplugged). SIGTERM/SIGINT/SIGHUP exit and print a JSON summary line."
     )
     return p
 
@@ -424,8 +434,14 @@ def main(argv: list[str]) -> int:
 
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     signal.signal(signal.SIGINT, lambda *_: done.set())
+    signal.signal(signal.SIGHUP, lambda *_: done.set())  # a closed terminal: stop like Ctrl-C
     signal.signal(signal.SIGUSR1, lambda *_: peer.inject_fault(args.fault_code))
     signal.signal(signal.SIGUSR2, lambda *_: _toggle_silence())
+    sys.setswitchinterval(0.0002)  # hand the GIL to a waking tick/socket thread quickly (default 5 ms)
+    # All threads (they inherit it) under SCHED_FIFO where permitted, as the UR peer: a real drive
+    # runs on its own CPU, so a busy machine must delay neither its status frames nor its reading
+    # of the master's heartbeat (a late reader would quick-stop the drive for nothing).
+    try_fifo(20)
     try:
         peer.start()
     except Exception as exc:  # one line for the user

@@ -35,6 +35,9 @@ from workstation.hardware.ur_protocol import (
     SCRIPT_READY,
 )
 
+#: A controller cycle this late [s] means the peer's process was not running (``UrController.tick``).
+STALL_S = 0.02
+
 CONTROLLERS = {
     "cb3": ((3, 15, 7, 106331), "URSoftware 3.15.7.106331 (Aug 16 2021)"),
     "e-series": ((5, 11, 0, 108249), "URSoftware 5.11.0.108249 (Mar 03 2021)"),
@@ -103,6 +106,7 @@ class UrController:
         self.servo_target: list[float] | None = None
         self.watchdog_hz = 0.0
         self.last_kick_s = 0.0
+        self._last_tick_s: float | None = None  # the last controller cycle (tick) [s]
         self.tick_sched_fifo = False
         self.last_tick_s = time.monotonic()
         self.reset_stats()
@@ -140,6 +144,7 @@ class UrController:
             # lists would make every full collection walk them all and stall the tick.
             self.trajectory: list[tuple[float, tuple[float, ...], int]] = []
             self.servoj_log: list[tuple[float, tuple[float, ...], float]] = []
+            self.command_log: list[tuple[float, int]] = []  # (arrival, command) at each change of input_int_register_0
 
     def snapshot_stats(self) -> dict[str, Any]:
         with self.lock:
@@ -158,8 +163,10 @@ class UrController:
         with self.lock:  # copy quickly; build the dicts without holding up the controller tick
             traj = list(self.trajectory)
             servoj = list(self.servoj_log)
+            commands = list(self.command_log)
         out["trajectory"] = [{"t": t, "q": list(q), "seq": s} for t, q, s in traj]
         out["servoj"] = [{"t": t, "q": list(q), "dt": dt} for t, q, dt in servoj]
+        out["command_log"] = [{"t": t, "cmd": cmd} for t, cmd in commands]
         return out
 
     def log(self, msg: str) -> None:
@@ -176,6 +183,10 @@ class UrController:
                 elif name.startswith("input_double_register_"):
                     self.in_double[int(name[22:])] = float(value)
             if "input_int_register_0" in names:
+                cmd = self.in_int[0]
+                changed = not self.command_log or self.command_log[-1][1] != cmd
+                if changed and len(self.command_log) < self.cfg.max_trajectory:
+                    self.command_log.append((now, cmd))
                 self.last_kick_s = now
                 key = f"{rid}:{self.in_int[0]}"
                 ip = self.stats["input_packages"]
@@ -212,7 +223,15 @@ class UrController:
 
     # ---- controller tick --------------------------------------------------------------------
     def tick(self, now: float) -> None:
-        """One controller cycle at ``now`` (lock held): script, servo, trajectory row."""
+        """One controller cycle at ``now`` (lock held): script, servo, trajectory row.
+
+        A cycle more than ``STALL_S`` after the last one means this process was not running (a
+        shared machine): inputs sent meanwhile may still be unread in its sockets, so that time is
+        not counted against the watchdog (a real controller's clock runs on its own CPU)."""
+        last = self._last_tick_s
+        if last is not None and now - last > STALL_S:
+            self.last_kick_s += now - last
+        self._last_tick_s = now
         self._script_step(now)
         self._servo_step(now)
         if self.program and len(self.trajectory) < self.cfg.max_trajectory:

@@ -290,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str]) -> int:
-    """Run the peer until SIGTERM / SIGINT. Prints ``ready HOST`` on stdout once the ports are bound."""
+    """Run the peer until SIGTERM / SIGINT / SIGHUP. Prints ``ready HOST`` on stdout once the ports are bound."""
     args = build_parser().parse_args(argv)
     q0 = PeerConfig.q0_rad
     if args.q0:
@@ -341,6 +341,7 @@ def main(argv: list[str]) -> int:
 
     signal.signal(signal.SIGTERM, _term)
     signal.signal(signal.SIGINT, _term)
+    signal.signal(signal.SIGHUP, _term)  # a closed terminal: stop like Ctrl-C
     print(f"ready {cfg.host} {cfg.controller} {cfg.rate_hz:g} Hz{' SCHED_FIFO' if fifo else ''}", flush=True)
     try:
         peer.serve_forever()

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 from workstation.core.exports import lazy_exports
 
 _EXPORTS = {
+    "COVERAGE_NPZ": "report",
     "FRAMES_NAME": "files",
     "ID_PATTERN": "manager",
     "INFO_NAME": "files",
@@ -27,6 +28,7 @@ _EXPORTS = {
     "default_recordings_dir": "manager",
     "export_csv": "export",
     "export_html": "export",
+    "load_coverage_grid": "report",
     "read_recording": "reader",
     "read_viser": "scene",
     "summarize": "summary",
@@ -47,7 +49,7 @@ if TYPE_CHECKING:
         default_recordings_dir,
     )
     from workstation.recording.reader import Recording, RecordingError, read_recording
-    from workstation.recording.report import ReportError, write_report
+    from workstation.recording.report import COVERAGE_NPZ, ReportError, load_coverage_grid, write_report
     from workstation.recording.scene import read_viser
     from workstation.recording.summary import Summary, SummaryError, summarize
     from workstation.recording.telemetry import TelemetryRecorder, TelemetryWriter

@@ -4,7 +4,8 @@ Every message is JSON (``json`` messages, ``jsonschema`` schemas); the visual ch
 Foxglove's well-known schemas so Foxglove shows them without configuration: ``/state``
 (``sdm.State`` = ``StateOut``, every period), ``/joint_states``, ``/tf`` (world → flange →
 snakebase → tip, world → rcm), ``/tip``, ``/target``, ``/reference`` (``foxglove.PoseInFrame``),
-``/events`` (``foxglove.Log``), ``/paths`` (``foxglove.PosesInFrame``). Timestamps are
+``/events`` (``foxglove.Log``), ``/paths`` (``foxglove.PosesInFrame``), ``/coverage`` (``sdm.Coverage``:
+the lesion's coverage when it changed, its covered mask at most once a second). Timestamps are
 nanoseconds since the Unix epoch: the loop's wall-clock start plus the snapshot's ``t_s``.
 The table of topics, rates and contents: ``docs/recordings.md``.
 """
@@ -30,6 +31,7 @@ TARGET = "/target"
 REFERENCE = "/reference"
 EVENTS = "/events"
 PATHS = "/paths"
+COVERAGE = "/coverage"
 
 #: Names of the joints in ``/joint_states`` (DH joints 1..6, then the cable).
 JOINT_NAMES = (*UR5_JOINT_NAMES, "q_sdm")
@@ -71,6 +73,31 @@ _FRAME_TRANSFORM = {
 
 SCHEMAS: dict[str, dict[str, Any]] = {
     "sdm.State": {**StateOut.model_json_schema(), "title": "sdm.State"},
+    "sdm.Coverage": {
+        "type": "object",
+        "title": "sdm.Coverage",
+        "description": "What the tool has swept of the lesion (GET /api/v1/coverage): voxels within radius_m "
+        "of the true tip's path; not the reach plan's coverage",
+        "properties": {
+            "timestamp": _TIME,
+            "t_s": {"type": "number", "description": "the loop's time of the last state written before it [s]"},
+            "seq": {"type": "integer", "description": "the last period swept"},
+            "fraction": {"type": "number", "minimum": 0, "maximum": 1},
+            "n_covered": {"type": "integer"},
+            "n_voxels": {"type": "integer", "description": "voxels inside the lesion"},
+            "voxel_m": {"type": "number"},
+            "radius_m": {"type": "number"},
+            "hole_index": {"type": "integer"},
+            "shape": {"type": "array", "items": {"type": "integer"}, "minItems": 3, "maxItems": 3},
+            "origin_m": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+            "covered_mask": {
+                "type": ["string", "null"],
+                "description": "base64 of the covered voxels, bits in C order over shape (numpy packbits); "
+                "null between the masks",
+            },
+            "inside_mask": {"type": ["string", "null"], "description": "the same for the inside voxels"},
+        },
+    },
     "sdm.JointState": {
         "type": "object",
         "title": "sdm.JointState",
@@ -130,6 +157,7 @@ TOPICS: dict[str, str] = {
     REFERENCE: "foxglove.PoseInFrame",
     EVENTS: "foxglove.Log",
     PATHS: "foxglove.PosesInFrame",
+    COVERAGE: "sdm.Coverage",
 }
 
 

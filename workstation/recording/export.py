@@ -4,7 +4,8 @@ CSV: ``core.state.FRAME_COLUMNS``, one row per recorded period; ``target_*_m`` i
 handed to the controller and ``tip_error_m = |tip − reference|`` (as in a simulation's
 ``frames.csv``); ``shaft_s_m`` is recomputed from ``q`` with the same kinematics; ``phase`` is
 ``approach`` / ``track`` while a path runs, else the loop's mode. Numbers are written with
-``repr``, so the export of a ``simulate --record`` run equals its ``frames.csv`` byte for byte.
+``repr``, so the export of a ``simulate --record`` run equals its ``frames.csv`` byte for byte; a
+recording with ``/coverage`` appends ``coverage`` (each frame the last value written at or before it).
 
 HTML: viser's built client with the ``.viser`` recording embedded as base64 in
 ``window.__VISER_EMBED_DATA__``, so it plays from disk. Details: ``docs/recordings.md``.
@@ -21,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from workstation.core import FRAME_COLUMNS
+from workstation.core import COVERAGE_COLUMN, FRAME_COLUMNS
 from workstation.kinematics import RobotModel, load_default
 from workstation.recording.reader import Recording, read_recording
 
@@ -55,11 +56,17 @@ def frames_columns(rec: Recording, progress: Callable[[int, int], None] | None =
             s["solve_us"],
             s["status"],
             phase_of(s),
+            s.get("tip_outside_lesion_m", float("nan")),  # recordings made before it have none
         )
         for c, v in zip(FRAME_COLUMNS, row, strict=True):
             cols[c].append(v)
         if progress is not None and (i % 2000 == 0 or i == n - 1):
             progress(i + 1, n)
+    if rec.coverage:  # the lesion's coverage: each frame takes the last value written at or before it
+        t_cov = np.array([float(c["t_s"]) for c in rec.coverage])
+        frac = [float(c["fraction"]) for c in rec.coverage]
+        k = np.searchsorted(t_cov, np.asarray(cols["t_s"], dtype=float), side="right") - 1
+        cols[COVERAGE_COLUMN] = [frac[j] if j >= 0 else 0.0 for j in k.tolist()]
     return cols
 
 
@@ -75,17 +82,18 @@ def write_csv(cols: dict[str, list[Any]], out: str | Path) -> int:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     n = len(cols[FRAME_COLUMNS[0]])
+    names = [*FRAME_COLUMNS, *(c for c in (COVERAGE_COLUMN,) if c in cols)]
     with out.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(FRAME_COLUMNS)
+        w.writerow(names)
         for i in range(n):
-            w.writerow([_fmt(cols[c][i]) for c in FRAME_COLUMNS])
+            w.writerow([_fmt(cols[c][i]) for c in names])
     return n
 
 
 def export_csv(mcap_path: str | Path, out: str | Path, progress: Callable[[int, int], None] | None = None) -> int:
     """``frames.csv`` columns of an MCAP recording into ``out``; returns the number of rows."""
-    rec = read_recording(mcap_path, topics={"/state"})
+    rec = read_recording(mcap_path, topics={"/state", "/coverage"})
     return write_csv(frames_columns(rec, progress), out)
 
 

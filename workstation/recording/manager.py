@@ -181,6 +181,7 @@ class RecordingManager:
         metadata: extra metadata for every MCAP (string values).
         min_free_bytes: free space a recording needs to start [bytes] (``MIN_FREE_BYTES``).
         recover: finish folders a killed process left (``recover``) on a background thread.
+        coverage: the lesion's coverage (``service.CoverageTracker``), recorded on ``/coverage`` (None: not).
     """
 
     def __init__(
@@ -191,8 +192,10 @@ class RecordingManager:
         metadata: dict[str, str] | None = None,
         min_free_bytes: int = MIN_FREE_BYTES,
         recover: bool = True,
+        coverage: Any = None,
     ) -> None:
         self.source = source
+        self.coverage = coverage
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.scene_server = scene_server
@@ -253,7 +256,9 @@ class RecordingManager:
                 lock = _lock_folder(folder)
                 if lock is None:
                     raise RecordingBusyError(f"recording {rid}: its folder is locked by another process")
-                tel = TelemetryRecorder(self.source, _part(folder / MCAP), metadata={"id": rid, **self.metadata})
+                tel = TelemetryRecorder(
+                    self.source, _part(folder / MCAP), metadata={"id": rid, **self.metadata}, coverage=self.coverage
+                )
                 tel.start()
             except OSError as exc:
                 if lock is not None:

@@ -1,4 +1,4 @@
-"""Read a telemetry recording back: states (the ``/state`` messages), events, paths, metadata.
+"""Read a telemetry recording back: states (the ``/state`` messages), events, paths, coverage, metadata.
 
 Reads records in file order with ``mcap``'s ``StreamReader``, so a file whose writer was killed
 (no summary section, possibly a partial last chunk) is read up to its last complete chunk;
@@ -36,6 +36,7 @@ class Recording:
         log_time_ns: their MCAP log times [ns since the epoch].
         events: the ``/events`` messages.
         paths: the ``/paths`` messages.
+        coverage: the ``/coverage`` messages (``sdm.Coverage``), in file order.
         metadata: metadata records by name (the writer's is ``sdm.recording``).
         truncated: the file ends without its summary section (the writer did not finish).
         gaps: ``(seq before, seq after)`` wherever ``seq`` jumps by more than one.
@@ -45,6 +46,7 @@ class Recording:
     log_time_ns: list[int] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
     paths: list[dict[str, Any]] = field(default_factory=list)
+    coverage: list[dict[str, Any]] = field(default_factory=list)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     truncated: bool = False
     gaps: list[tuple[int, int]] = field(default_factory=list)
@@ -105,6 +107,8 @@ def read_recording(
                         rec.events.append(json.loads(record.data))
                     elif topic == ch.PATHS:
                         rec.paths.append(json.loads(record.data))
+                    elif topic == ch.COVERAGE:
+                        rec.coverage.append(json.loads(record.data))
                 elif isinstance(record, Metadata):
                     rec.metadata[record.name] = dict(record.metadata)
         except Exception as exc:  # noqa: BLE001 - a killed writer leaves a partial record: stop there

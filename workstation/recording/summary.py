@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -49,6 +49,59 @@ class Summary:
     step_us_max: float
     held_frames: int
     statuses: dict[str, int]
+    tip_outside_lesion_max_m: float = float("nan")
+    #: The lesion's coverage at the run's end, 0..1 (``frames.csv``'s ``coverage``); None without it.
+    coverage_final: float | None = None
+    #: A world run's (``simulate`` in a world) figures; None otherwise (and left out of ``to_dict``).
+    world: dict[str, Any] | None = None
+    hole_clearance_m: float | None = None
+    wall_contact_frames: int | None = None
+    true_rcm_dist_max_m: float | None = None
+    feedback: dict[str, Any] | None = None
+    failures: list[str] = field(default_factory=list)
+    #: The pivot calibration at docking (``control.pivot_calibration``; None: none).
+    pivot: dict[str, Any] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The figures as JSON values; a world run's only in a world run."""
+        out = asdict(self)
+        if self.coverage_final is None:
+            out.pop("coverage_final")
+        if self.world is None:
+            for k in WORLD_FIELDS:
+                out.pop(k)
+        return out
+
+    def with_world(
+        self,
+        world: dict[str, Any],
+        hole_clearance_m: float,
+        feedback: dict[str, Any],
+        data: dict[str, np.ndarray],
+        pivot: dict[str, Any] | None = None,
+    ) -> Summary:
+        """This summary with a world run's figures from its frames (``WORLD_COLUMNS``): the wall
+        contacts (a failure), the largest true distance of the shaft from the true hole center."""
+        contact = np.asarray(data["wall_contact"]).astype(bool)
+        true_rcm = np.asarray(data["true_rcm_dist_m"], dtype=float)
+        failures = []
+        if contact.any():
+            first = float(data["t_s"][int(np.argmax(contact))])
+            failures.append(
+                f"wall contact in {int(contact.sum())} frames (first at t = {first:.2f} s; the shaft came "
+                f"{float(true_rcm.max()) * 1e3:.3f} mm from the true hole center, "
+                f"clearance {hole_clearance_m * 1e3:.2f} mm)"
+            )
+        return replace(
+            self,
+            world=world,
+            hole_clearance_m=hole_clearance_m,
+            wall_contact_frames=int(contact.sum()),
+            true_rcm_dist_max_m=float(true_rcm.max()),
+            feedback=feedback,
+            failures=failures,
+            pivot=pivot,
+        )
 
     def table(self) -> str:
         mm = 1000.0
@@ -79,10 +132,59 @@ class Summary:
                 f"{self.step_us_median:.0f} / {self.step_us_p99:.0f} / {self.step_us_max:.0f} µs",
             ),
             ("held frames", f"{self.held_frames} {self.statuses}"),
+            ("tip outside lesion, max", f"{self.tip_outside_lesion_max_m * mm:.4f} mm (> 0: outside)"),
         ]
+        if self.coverage_final is not None:
+            rows.append(("lesion coverage at the end", f"{self.coverage_final * 100:.2f} % (tool radius swept)"))
+        if self.world is not None:
+            fb = self.feedback or {}
+            rows += [
+                ("world", str(self.world.get("name", "custom")) + f" (seed {self.world.get('seed')})"),
+                (
+                    "tip correction",
+                    f"sensor {fb.get('sensor', 'none')}, {fb.get('snake_model', 'one-curve')} snake model",
+                ),
+                (
+                    "true shaft to hole, max",
+                    f"{(self.true_rcm_dist_max_m or 0.0) * mm:.4f} mm "
+                    f"(clearance {(self.hole_clearance_m or 0.0) * mm:.2f} mm)",
+                ),
+                ("wall contact frames", f"{self.wall_contact_frames}"),
+            ]
+            pv = self.pivot
+            rows.append(
+                (
+                    "pivot calibration",
+                    f"{pv['poses']} poses, residual rms / max {pv['residual_rms_m'] * mm:.3f} / "
+                    f"{pv['residual_max_m'] * mm:.3f} mm"
+                    if pv
+                    else "none (the hole where the model puts the shaft at docking)",
+                )
+            )
+            if fb.get("samples_received"):
+                rows.append(
+                    (
+                        "sensor samples",
+                        f"{fb['samples_accepted']} used, {fb['samples_rejected']} rejected of {fb['samples_received']}"
+                        + (f", {fb['states'].get('stale', 0)} frames without (model only)" if fb.get("states") else ""),
+                    )
+                )
+            rows += [("FAILED", f) for f in self.failures]
         w = max(len(k) for k, _ in rows)
         line = "-" * (w + 3 + max(len(v) for _, v in rows))
         return "\n".join([line, *(f"{k:<{w}} | {v}" for k, v in rows), line])
+
+
+#: ``Summary`` fields of a world run only.
+WORLD_FIELDS = (
+    "world",
+    "hole_clearance_m",
+    "wall_contact_frames",
+    "true_rcm_dist_max_m",
+    "feedback",
+    "failures",
+    "pivot",
+)
 
 
 def summarize(run: RunInfo, eps_m: float, data: dict[str, np.ndarray]) -> Summary:
@@ -124,4 +226,6 @@ def summarize(run: RunInfo, eps_m: float, data: dict[str, np.ndarray]) -> Summar
         step_us_max=float(step.max()),
         held_frames=int(sum(n for s, n in statuses.items() if s != "solved")),
         statuses=statuses,
+        tip_outside_lesion_max_m=float(data["tip_outside_lesion_m"].astype(float).max()),
+        coverage_final=float(data["coverage"][-1]) if "coverage" in data else None,
     )

@@ -15,6 +15,7 @@ in ``seq`` (the source keeps a bounded history) is recorded as a ``gap`` event a
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import json
 import math
@@ -40,6 +41,17 @@ FLUSH_S = 0.5
 VISUAL_HZ = 50.0
 #: Default polling period of the recorder thread [s].
 POLL_S = 0.02
+#: ``/coverage`` carries the covered mask at most this often [s] (and at the recording's end).
+COVERAGE_MASK_S = 1.0
+
+
+class CoverageSource(Protocol):
+    """The lesion's coverage as ``service.CoverageTracker`` gives it."""
+
+    @property
+    def version(self) -> int: ...
+
+    def status(self, mask: bool = False, points: bool = False) -> dict[str, Any]: ...
 
 
 class SnapshotSource(Protocol):
@@ -198,6 +210,16 @@ class TelemetryWriter:
         }
         self._put(ch.PATHS, t_ns, msg)
 
+    def write_coverage(self, t_s: float, status: dict[str, Any]) -> None:
+        """Write the lesion's coverage (``CoverageTracker.status``; its masks, if there, as base64) on ``/coverage``."""
+        t_ns = self.t_ns(t_s)
+        keys = ("seq", "fraction", "n_covered", "n_voxels", "voxel_m", "radius_m", "hole_index", "shape", "origin_m")
+        msg: dict[str, Any] = {"timestamp": ch.stamp(t_ns), "t_s": float(t_s), **{k: status[k] for k in keys}}
+        for k in ("covered_mask", "inside_mask"):
+            mask = status.get(k)
+            msg[k] = base64.b64encode(mask).decode("ascii") if mask is not None else None
+        self._put(ch.COVERAGE, t_ns, msg)
+
     def maybe_flush(self) -> bool:
         """Flush if ``flush_s`` has passed since the last flush; True if it did."""
         if time.monotonic() - self._last_flush >= self.flush_s:
@@ -279,6 +301,8 @@ class TelemetryRecorder:
         flush_s, visual_hz, metadata: as for ``TelemetryWriter``.
         on_flush: called on the recorder thread after each flush with the writer's stats
             (tests and the kill -9 check print the flushed seq from it).
+        coverage: the lesion's coverage (``service.CoverageTracker``): written on ``/coverage`` when it
+            changed, with its mask at most every ``COVERAGE_MASK_S`` and at the end (None: not recorded).
     """
 
     def __init__(
@@ -290,8 +314,13 @@ class TelemetryRecorder:
         visual_hz: float = VISUAL_HZ,
         metadata: dict[str, str] | None = None,
         on_flush: Any = None,
+        coverage: CoverageSource | None = None,
     ) -> None:
         self.source = source
+        self.coverage = coverage
+        self._cov_version = -1  # the coverage last written, and the last with its mask
+        self._cov_mask_version = -1
+        self._cov_mask_t = -math.inf
         self.path = Path(path)
         self.poll_s = poll_s
         self.flush_s = flush_s
@@ -332,7 +361,7 @@ class TelemetryRecorder:
         with self._lock:
             self._pending_paths.append((int(path_id), pts, float(speed_m_s), bool(closed)))
 
-    def _drain(self) -> None:
+    def _drain(self, final: bool = False) -> None:
         w = self.writer
         assert w is not None
         snaps = self.source.snapshots_since(self._seq)
@@ -348,6 +377,22 @@ class TelemetryRecorder:
             time.sleep(0)
         if snaps:
             self._seq = int(snaps[-1].seq)
+        if self.coverage is not None:
+            self._write_coverage(final)
+
+    def _write_coverage(self, final: bool) -> None:
+        """``/coverage`` if it changed; its mask too if that is due (or at the end) and not written yet."""
+        w, cov = self.writer, self.coverage
+        assert w is not None and cov is not None
+        version, now = cov.version, time.monotonic()
+        mask_due = self._cov_mask_version != version and (final or now - self._cov_mask_t >= COVERAGE_MASK_S)
+        if version == self._cov_version and not mask_due:
+            return
+        status = cov.status(mask=mask_due)
+        w.write_coverage(w.stats.last_t_s if w.stats.last_t_s is not None else 0.0, status)
+        self._cov_version = int(status["version"])
+        if mask_due:
+            self._cov_mask_version, self._cov_mask_t = self._cov_version, now
 
     def _run(self) -> None:
         w = self.writer
@@ -358,7 +403,7 @@ class TelemetryRecorder:
                 self._drain()
                 if w.maybe_flush() and self.on_flush is not None:
                     self.on_flush(w.stats)
-            self._drain()
+            self._drain(final=True)
         except Exception as exc:  # noqa: BLE001 - reported by stop() / status, never kills the process
             self.error = f"{type(exc).__name__}: {exc}"
             w.abort()  # readable up to its last flush

@@ -41,3 +41,15 @@ def holder_or_tell(service: ControlPort, client: viser.ClientHandle | None, clie
             color="yellow",
         )
     return False
+
+
+#: What a page without the token is told when it tries more than watching and the E-STOP.
+VIEW_ONLY_TEXT = (
+    "This page is view only (scene, state, E-STOP). To control the robot, open the address "
+    "`workstation serve` printed, with its ?token=."
+)
+
+
+def view_only_notice(client: viser.ClientHandle) -> None:
+    """Tell a view-only client why nothing happened."""
+    client.add_notification("View only", VIEW_ONLY_TEXT, auto_close_seconds=6.0, color="yellow")

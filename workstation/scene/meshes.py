@@ -108,3 +108,28 @@ def _tube_faces(K: int, sides: int) -> NDArray[np.int32]:
     out = np.array(faces, dtype=np.int32)
     out.flags.writeable = False
     return out
+
+
+def ray_hit_mesh(
+    vertices: FloatArray, faces: NDArray[np.integer], origin_m: FloatArray, direction: FloatArray
+) -> FloatArray | None:
+    """First point where the ray ``origin + t · direction`` (t ≥ 0) meets a triangle mesh [m]
+    (Möller–Trumbore on all faces at once); None if it misses."""
+    V = np.asarray(vertices, dtype=float)
+    F = np.asarray(faces)
+    o = np.asarray(origin_m, dtype=float)
+    d = np.asarray(direction, dtype=float)
+    a, e1, e2 = V[F[:, 0]], V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
+    p = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-18
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = o - a
+    u = np.einsum("ij,ij->i", s, p) * inv
+    qv = np.cross(s, e1)
+    v = (qv @ d) * inv
+    t = np.einsum("ij,ij->i", e2, qv) * inv
+    hit = ok & (u >= 0.0) & (v >= 0.0) & (u + v <= 1.0) & (t >= 0.0)
+    if not np.any(hit):
+        return None
+    return o + float(np.min(t[hit])) * d

@@ -1,7 +1,9 @@
 """One browser's GUI panel: control lease, enable, e-stop, entry hole, controller settings, lesion path,
 recording, and the status, readout and live plot refreshed from snapshots.
 
-The callbacks run on viser's threads and only post requests to the service, in the client's name
+A view-only client (no token) gets the status, the readout, the plot and the E-STOP, nothing else:
+the other controls are not even built for it, and its requests are refused here too. The
+callbacks run on viser's threads and only post requests to the service, in the client's name
 (``client.client_name``); a refusal is shown to that client.
 """
 
@@ -17,8 +19,12 @@ import viser.uplot
 
 from workstation.core import FloatArray, LesionPath, Snapshot
 from workstation.core import anatomy as anat
-from workstation.scene.client import client_name, holder_or_tell, post
+from workstation.scene.client import VIEW_ONLY_TEXT, client_name, holder_or_tell, post, view_only_notice
+from workstation.scene.coverage_view import coverage_readout
 from workstation.service import ControlPort
+
+#: ``enable_from_seq`` while the client's own toggle is being posted: no snapshot overrides it.
+_IN_FLIGHT = 2**62
 
 
 def record_status(active: Any) -> str:
@@ -37,6 +43,17 @@ def record_status(active: Any) -> str:
     return text + (f"  \n⚠️ {active.error}" if active.error else "")
 
 
+def wall_readout(snap: Snapshot) -> str:
+    """The readout's rows of the tip's distance to the lesion wall and the fixtures (a table's cells)."""
+    d = snap.tip_outside_lesion_m
+    where = "OUTSIDE" if d > 5e-6 else "inside"
+    text = f"tip to lesion wall | **{abs(d) * 1e3:.2f} mm** {where}"
+    if snap.fixtures:
+        bound = f", holding: {snap.fixture_binding}" if snap.fixture_binding else ""
+        text += f" |\n| fixtures | {snap.fixtures} (wall {snap.wall_clearance_m * 1e3:.2f} mm{bound})"
+    return text
+
+
 def _hole_name(anatomy: anat.Anatomy, point_m: tuple[float, float, float]) -> str:
     """The name of the screw hole centered nearest to ``point_m``."""
     holes = anatomy.holes()
@@ -50,20 +67,26 @@ class ClientPanel:
     Args:
         client: the viser client.
         service: the control service (read through snapshots, commanded through its API).
+        authorized: the client carried the token (False: view only: status, readout, plot, E-STOP).
         lesion_path: the planned path the "Run lesion path" button runs (None: none).
         recordings: a ``workstation.recording.manager.RecordingManager`` for the record / stop
             controls (None: no controls).
+        coverage: the lesion's coverage (``service.CoverageTracker``) for the readout (None: no row).
     """
 
     def __init__(
         self,
         client: viser.ClientHandle,
         service: ControlPort,
+        authorized: bool,
         lesion_path: LesionPath | None = None,
         recordings: Any = None,
+        coverage: Any = None,
     ) -> None:
         self.client = client
+        self.coverage = coverage
         self.service = service
+        self.authorized = authorized
         self.lesion_path = lesion_path
         self.recordings = recordings
         #: The values last sent per GUI element (unchanged ones are not re-sent).
@@ -74,9 +97,14 @@ class ClientPanel:
         #: (record button, stop button, status markdown) when recordings are attached.
         self.record: tuple[Any, Any, Any] | None = None
         svc = service
-        st = svc.settings
         gui = client.gui
         self.status = gui.add_markdown("**Control:** …")
+        if not authorized:
+            estop = gui.add_button("E-STOP", color="red", icon=viser.Icon.HAND_STOP)
+            estop.on_click(self._on_estop)  # open to every viewer, like a physical button
+            self._add_readout(gui)
+            return
+        st = svc.settings
         take = gui.add_button("Take control", icon=viser.Icon.HAND_GRAB)
         release = gui.add_button("Release control")
         self.enable: Any = gui.add_checkbox(
@@ -97,6 +125,22 @@ class ClientPanel:
         with gui.add_folder("Path"):
             run = gui.add_button("Run lesion path")
             stop = gui.add_button("Stop path")
+        self._add_readout(gui)
+        take.on_click(partial(self._request, svc.take_control))
+        release.on_click(partial(self._request, svc.release_control))
+        estop.on_click(self._on_estop)  # open to every client
+        reset.on_click(partial(self._request, svc.reset_estop))
+        self.enable.on_update(self._on_enable)
+        redock.on_click(self._on_redock)
+        self.speed.on_update(partial(self._on_setting, "tip_speed_max_m_s", self.speed, 1e-3, float))
+        self.eps.on_update(partial(self._on_setting, "eps_m", self.eps, 1e-3, float))
+        self.sides.on_update(partial(self._on_setting, "polygon_sides", self.sides, 1.0, int))
+        run.on_click(self._on_run_path)
+        stop.on_click(partial(self._request, svc.stop_path))
+        if recordings is not None:
+            self.record = self._add_record_controls()
+
+    def _add_readout(self, gui: Any) -> None:
         self.readout = gui.add_markdown("")
         t0 = np.zeros(1)
         self.plot = gui.add_uplot(
@@ -109,23 +153,17 @@ class ClientPanel:
             title="Tip error and RCM distance",
             aspect=1.6,
         )
-        take.on_click(partial(self._request, svc.take_control))
-        release.on_click(partial(self._request, svc.release_control))
-        estop.on_click(partial(self._request, svc.estop))  # open to every client
-        reset.on_click(partial(self._request, svc.reset_estop))
-        self.enable.on_update(self._on_enable)
-        redock.on_click(self._on_redock)
-        self.speed.on_update(partial(self._on_setting, "tip_speed_max_m_s", self.speed, 1e-3, float))
-        self.eps.on_update(partial(self._on_setting, "eps_m", self.eps, 1e-3, float))
-        self.sides.on_update(partial(self._on_setting, "polygon_sides", self.sides, 1.0, int))
-        run.on_click(self._on_run_path)
-        stop.on_click(partial(self._request, svc.stop_path))
-        if recordings is not None:
-            self.record = self._add_record_controls()
 
     # ---------------------------------------------------------------- callbacks ---------------
     def _post(self, fn: Callable[[str], object]) -> bool:
+        """Post a request of this client; a view-only client's is refused here (and never built)."""
+        if not self.authorized:
+            view_only_notice(self.client)
+            return False
         return post(self.client, fn)
+
+    def _on_estop(self, _: Any) -> None:
+        post(self.client, self.service.estop)
 
     def _request(self, fn: Callable[[str], object], _: Any) -> None:
         """A button's click: post ``fn(client id)``."""
@@ -135,8 +173,10 @@ class ClientPanel:
         if ev.client_id is None:  # our own refresh of the checkbox
             return
         svc = self.service
+        self.enable_from_seq = _IN_FLIGHT  # the scene thread leaves the checkbox alone meanwhile
         ok = self._post(svc.enable if self.enable.value else svc.disable)
         if not ok:
+            self.enable_from_seq = 0
             self.enable.value = svc.snapshot().enabled
         else:  # applied at the loop's next period: the one in progress may not have seen it
             self.enable_from_seq = svc.snapshot().seq + 2
@@ -149,7 +189,7 @@ class ClientPanel:
 
     def _on_redock(self, _: Any) -> None:
         idx = self._hole_names.index(self.hole.value)
-        if not holder_or_tell(self.service, self.client, self.client.client_id):
+        if not self.authorized or not holder_or_tell(self.service, self.client, self.client.client_id):
             return
         if self.service.snapshot().enabled:
             self._confirm_redock(idx)
@@ -172,7 +212,8 @@ class ClientPanel:
 
     def _redock(self, idx: int) -> None:
         note = self.client.add_notification("Re-docking", f"Docking into {self.service.holes[idx].name}…", loading=True)
-        self._post(lambda c: self.service.redock(c, idx))
+        if self._post(lambda c: self.service.redock(c, idx)) and self.coverage is not None:
+            self.coverage.reset(after_seq=self.service.snapshot().seq + 1)  # coverage restarts after a re-dock
         note.remove()
 
     def _on_run_path(self, _: Any) -> None:
@@ -207,6 +248,9 @@ class ClientPanel:
         return record, stop, status
 
     def _on_record(self, _: Any) -> None:
+        if not self.authorized:
+            view_only_notice(self.client)
+            return
         try:
             info = self.recordings.start(started_by=client_name(self.client.client_id))
         except Exception as exc:  # noqa: BLE001 - refused (one runs already) or the disk failed
@@ -240,7 +284,10 @@ class ClientPanel:
         """Refresh status, checkbox, readout, recording controls from ``snap``; the plot from
         ``history`` (rows: t [s], tip error [mm], RCM distance [mm]; None: leave the plot)."""
         me = client_name(self.client.client_id)
-        if snap.holder is None:
+        if not self.authorized:
+            who = f"held by **{snap.holder}**" if snap.holder else "free"
+            who += f"  \n👁 **View only** ({me}). {VIEW_ONLY_TEXT}"
+        elif snap.holder is None:
             who = "free — press *Take control*"
         elif snap.holder == me:
             who = f"**you** ({me})"
@@ -249,9 +296,19 @@ class ClientPanel:
         status = f"**Control:** {who}" + ("  \n🛑 **E-STOP latched**" if snap.estop else "")
         if snap.fault:
             status += f"  \n⚠️ **Fault:** {snap.fault}"
+        if not snap.enabled and snap.stop_reason and snap.holder == me:
+            status += f"  \n**Motion stopped:** {snap.stop_reason}"
         self._set_if_changed("status", self.status, "content", status)
+        if not self.authorized:
+            self._update_readout(snap, history)
+            return
         if self.enable.value != snap.enabled and snap.seq >= self.enable_from_seq:
             self.enable.value = snap.enabled
+        self._update_readout(snap, history)
+        if self.record is not None:
+            self._update_record_controls(self.record)
+
+    def _update_readout(self, snap: Snapshot, history: FloatArray | None) -> None:
         loop_hz = 1.0 / snap.period_mean_s if snap.period_mean_s > 0 else 0.0
         text = (
             f"| | |\n|---|---|\n"
@@ -265,13 +322,14 @@ class ClientPanel:
             f"| hole | {self.service.holes[snap.hole_index].name} |\n"
             f"| robot | {'hardware' if snap.hardware else 'simulation'}: arm {snap.arm_link}, "
             f"cable {snap.cable_link} |\n"
-            f"| path | {snap.path_progress * 100:.0f} % |"
+            f"| path | {snap.path_progress * 100:.0f} % |\n"
+            f"| {wall_readout(snap)} |"
         )
+        if self.coverage is not None:
+            text += f"\n| {coverage_readout(self.coverage)} |"
         self._set_if_changed("readout", self.readout, "content", text)
         if history is not None and len(history) > 1:
             self.plot.data = (history[:, 0] - history[-1, 0], history[:, 1], history[:, 2])
-        if self.record is not None:
-            self._update_record_controls(self.record)
 
     def _update_record_controls(self, controls: tuple[Any, Any, Any]) -> None:
         record, stop, status = controls

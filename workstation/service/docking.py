@@ -1,4 +1,4 @@
-"""Docked start configurations of the screw holes, cached per process (the docking IK takes seconds)."""
+"""Docked start configurations of the screw holes, cached per process (closed-form UR5 IK, ~1 ms)."""
 
 from __future__ import annotations
 
@@ -24,5 +24,5 @@ def _dock_cached(hole_index: int, insertion_m: float, anatomy: Anatomy) -> tuple
 def docked_q(
     hole_index: int, insertion_m: float = DEFAULT_INSERTION_M, anatomy: Anatomy = DEFAULT_ANATOMY
 ) -> FloatArray:
-    """Docked configuration for a screw hole (numeric IK, seconds; cached per process). Shape (7,)."""
+    """Docked configuration for a screw hole (closed-form IK, ~1 ms; cached per process). Shape (7,)."""
     return np.array(_dock_cached(hole_index, insertion_m, anatomy))

@@ -5,6 +5,7 @@ its own process (``ControlProcess``) both satisfy it (checked by mypy in ``loop_
 ``ControlRequests`` holds the calls that post requests to the loop: the child process serves
 exactly these by name (``request_names``), so a request added here is served there.
 Requests that move the robot need the control lease; refusals raise ``errors.ServiceError``.
+Every request of the holder counts as its heartbeat (the deadman, ``lease.DEADMAN_S``); reads don't.
 """
 
 from __future__ import annotations
@@ -12,8 +13,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
-from workstation.control import ControllerSettings
-from workstation.core import Anatomy, FloatArray, ScrewHole, Snapshot
+from workstation.control import ControllerSettings, FixtureSpec
+from workstation.core import Anatomy, ClosedSurface, FloatArray, ScrewHole, Snapshot
 from workstation.kinematics import RobotModel
 
 
@@ -26,9 +27,11 @@ class ControlRequests(Protocol):
 
     def client_disconnected(self, client_id: str) -> None: ...
 
+    def heartbeat(self, client_id: str) -> None: ...
+
     def enable(self, client_id: str) -> None: ...
 
-    def disable(self, client_id: str) -> None: ...
+    def disable(self, client_id: str, reason: str = "") -> None: ...
 
     def estop(self, client_id: str | None = None) -> None: ...
 
@@ -49,6 +52,8 @@ class ControlRequests(Protocol):
     def redock(self, client_id: str, hole_index: int) -> None: ...
 
     def update_settings(self, client_id: str, **changes: float | int) -> ControllerSettings: ...
+
+    def set_fixtures(self, client_id: str, spec: FixtureSpec) -> FixtureSpec: ...
 
     def path_outcome(self, path_id: int) -> tuple[str, float] | None: ...
 
@@ -95,6 +100,16 @@ class ControlPort(ControlRequests, Protocol):
 
     @property
     def holes(self) -> Sequence[ScrewHole]: ...
+
+    @property
+    def fixtures(self) -> FixtureSpec:
+        """The virtual fixtures in force (the latest accepted by ``set_fixtures``)."""
+        ...
+
+    @property
+    def lesion(self) -> ClosedSurface:
+        """The lesion wall the snapshot's distances and the lesion fixtures use (world frame)."""
+        ...
 
     @property
     def model(self) -> RobotModel:

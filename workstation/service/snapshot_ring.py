@@ -32,6 +32,9 @@ import numpy as np
 
 from workstation.core import Snapshot
 
+#: The e-stop flag's values (``request_estop``): a press, an orderly shutdown's.
+ESTOP_PRESSED, ESTOP_SHUTDOWN = 2, 1
+
 #: Records kept (8 s at 500 Hz): a reader may fall this far behind before it loses records.
 RING_LEN = 4096
 #: ``platform.machine()`` names of the CPUs the lock-free seqlock is proven on (x86-64: TSO).
@@ -44,7 +47,15 @@ _PENDING_MAX = 64
 _LOCKED_BATCH = 256
 
 _VEC_LEN = {"q": 7}  # other array fields are 3-vectors
-_STR_BYTES = {"message": 400, "fault": 400, "holder": 120}
+_STR_BYTES = {
+    "message": 400,
+    "fault": 400,
+    "holder": 120,
+    "stop_reason": 200,
+    "fixtures": 160,
+    "fixture_binding": 160,
+    "feedback": 120,
+}
 _DEFAULT_STR_BYTES = 24
 
 
@@ -177,16 +188,20 @@ class SnapshotRing:
         self._header[0] = k + 1
 
     # ------------------------------------------------------------ e-stop flag ---------------------
-    def request_estop(self) -> None:
-        """Raise the e-stop flag (any process; the loop latches it at the start of its next period)."""
-        self._header[1] = 1
+    def request_estop(self, shutdown: bool = False) -> None:
+        """Raise the e-stop flag (any process; the loop latches it at the start of its next period).
 
-    def take_estop_request(self) -> bool:
-        """True once after ``request_estop`` (the control process calls this every period)."""
-        if self._header[1] == 0:
-            return False
-        self._header[1] = 0
-        return True
+        ``shutdown``: an orderly shutdown's (``ESTOP_SHUTDOWN``: the links are closed next, nothing
+        is latched robot-side); a press (``ESTOP_PRESSED``) wins over it."""
+        self._header[1] = ESTOP_SHUTDOWN if shutdown and self._header[1] != ESTOP_PRESSED else ESTOP_PRESSED
+
+    def take_estop_request(self) -> int:
+        """Once after ``request_estop``: ``ESTOP_PRESSED`` or ``ESTOP_SHUTDOWN``; else 0 (the control
+        process calls this every period)."""
+        flag = int(self._header[1])
+        if flag:
+            self._header[1] = 0
+        return flag
 
     def clear_estop_request(self) -> None:
         self._header[1] = 0

@@ -38,7 +38,7 @@ def router(ctx: ApiContext) -> APIRouter:
 
     @r.put("/entry", response_model=EntryOut, tags=["entries"], responses=error_responses(409, 422))
     def put_entry(body: EntryIn, cid: Client) -> EntryOut:
-        """Dock into a screw hole (holder only, motion disabled; the first dock per hole takes ~4 s)."""
+        """Dock into a screw hole (holder only, motion disabled; docking takes milliseconds)."""
         names = [h.name for h in service.holes]
         if body.name is not None:
             if body.name not in names:
@@ -50,6 +50,7 @@ def router(ctx: ApiContext) -> APIRouter:
                 raise ApiError(422, "invalid", f"body.index: must be in 0..{len(names) - 1}, got {idx}", "body.index")
         ctx.require_holder(cid)
         service.redock(cid, idx)
+        ctx.coverage.reset(after_seq=service.snapshot().seq + 1)  # coverage restarts after a re-dock
         t_end = time.monotonic() + 1.0  # show the new entry if the loop docks within a second
         while service.running and service.snapshot().hole_index != idx and time.monotonic() < t_end:
             time.sleep(service.period_s)

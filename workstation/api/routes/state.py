@@ -1,4 +1,5 @@
-"""State routes: ``GET /health`` (no token), ``GET /state`` and the ``/stream`` WebSocket."""
+"""State routes: ``GET /health`` (no token), ``GET /state`` and the ``/stream`` WebSocket (the snapshot and
+the lesion's coverage, ``LiveStateOut``)."""
 
 from __future__ import annotations
 
@@ -14,8 +15,8 @@ from pydantic import BaseModel
 from workstation.api.context import ApiContext
 from workstation.api.deps import API_PREFIX, client_id
 from workstation.api.errors import error_responses
-from workstation.api.schemas import HealthOut, StateOut
-from workstation.core import state_out
+from workstation.api.schemas import HealthOut, LiveStateOut
+from workstation.core import state_dict
 
 #: WebSocket stream rate: default and largest [Hz].
 STREAM_HZ_DEFAULT = 50.0
@@ -26,6 +27,9 @@ def router(ctx: ApiContext) -> APIRouter:
     service = ctx.service
     r = APIRouter(prefix=API_PREFIX)
 
+    def live_state() -> BaseModel:
+        return LiveStateOut.model_validate({**state_dict(service.snapshot()), "coverage": ctx.coverage.fraction})
+
     @r.get("/health", response_model=HealthOut, tags=["state"])
     def health() -> HealthOut:
         """Liveness (no token needed)."""
@@ -33,18 +37,18 @@ def router(ctx: ApiContext) -> APIRouter:
 
     @r.get(
         "/state",
-        response_model=StateOut,
+        response_model=LiveStateOut,
         tags=["state"],
         dependencies=[Depends(client_id)],
         responses=error_responses(401, 422),
     )
     def state() -> BaseModel:
-        """The latest snapshot of the control loop (world frame, SI units)."""
-        return state_out(service.snapshot())
+        """The latest snapshot of the control loop (world frame, SI units) and the lesion's ``coverage``."""
+        return live_state()
 
     @r.websocket("/stream")
     async def stream(ws: WebSocket) -> None:
-        """State snapshots as JSON text frames (``StateOut``) at ``?hz=`` (default 50, ≤ 100) Hz.
+        """State snapshots as JSON text frames (``LiveStateOut``: with ``coverage``) at ``?hz=`` (default 50, ≤ 100) Hz.
 
         Auth: ``?token=<token>`` or ``Authorization: Bearer <token>``; a bad token closes with
         4401, a bad ``hz`` with 4422 (the reason says why).
@@ -69,7 +73,7 @@ def router(ctx: ApiContext) -> APIRouter:
         next_t = time.monotonic()
         try:
             while True:
-                await send(state_out(service.snapshot()).model_dump_json())
+                await send(live_state().model_dump_json())
                 next_t += period
                 delay = next_t - time.monotonic()
                 if delay < -period:  # fell behind (slow client): do not burst to catch up

@@ -59,3 +59,34 @@ def relax_lo(lo: FloatArray | float) -> FloatArray:
 def relax_hi(hi: FloatArray | float) -> FloatArray:
     """An upper bound on a change that the current state already violates (``hi < 0``) becomes 0."""
     return np.maximum(hi, 0.0)
+
+
+class Fixture(RowConstraint, Protocol):
+    """A virtual fixture: rows each period, plus what the controller does around the solve.
+
+    ``project`` moves a target beyond the fixture's wall to the nearest allowed point (the tip
+    slides along the wall toward it instead of pushing into it) and names the rows that moved it;
+    ``excess_m`` says how far the
+    model state at ``q`` is past the fixture's limit (> 0: past it), for the post-solve check that
+    shortens a step the linearization let through; ``clearance_m`` is the tip's distance from the
+    fixture's wall (> 0 on the allowed side); ``bound_names`` names the rows (``planes[1]``).
+    """
+
+    def project(self, target_m: FloatArray) -> tuple[FloatArray, list[str]]: ...
+
+    def excess_m(self, q: FloatArray, tip_m: FloatArray) -> float: ...
+
+    def clearance_m(self, tip_m: FloatArray) -> float: ...
+
+    def row_names(self) -> list[str]: ...
+
+
+#: Rows of the fixtures keep this much inside their limit, for the second-order error of a step [m].
+FIXTURE_LINEARIZATION_M = 2e-5
+#: A state past a fixture's limit must come back at least this much per step (no jump) [m].
+FIXTURE_RECOVERY_M = 1e-5
+#: A fixture's rows act within this distance of its limit (farther, one step cannot reach it) [m].
+FIXTURE_ACTIVATION_M = 2e-3
+#: The upper bound of a fixture row that is off: finite (piqp zeroes rows with both bounds infinite,
+#: and says so every solve), never reached with the row's zero coefficients [m].
+FIXTURE_OFF_M = 1.0
