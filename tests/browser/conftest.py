@@ -44,6 +44,7 @@ def browser_context() -> Iterator[Any]:
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p, tempfile.TemporaryDirectory(prefix="sdm-chromium-") as profile:
-        ctx = chromium.launch(p, profile)
+        # 900 x 560 px: SwiftShader renders every frame on the CPU the tests share
+        ctx = chromium.launch(p, profile, width=900, height=560)
         yield ctx
         ctx.close()

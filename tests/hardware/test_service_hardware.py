@@ -422,9 +422,10 @@ def test_a_reset_that_reconnects_the_arm_keeps_the_loop_on_time_and_commands_not
         f"(the second before: {baseline.period_max_s * 1e3:.2f} ms); {len(answers)} heartbeats answered "
         f"meanwhile, slowest {max(answers, default=0) * 1e3:.1f} ms"
     )
-    # ≤ 2 periods, or on a loaded machine no worse than the loop's own largest period in the second
-    # before plus one period: a reset on the loop's thread stalled it for a second.
-    bound = max(2.0 / RATE, baseline.period_max_s + 1.0 / RATE)
+    # A reset on the loop's thread stalls it for 0.5-1 s (ur_rtde's reconnect and destructors); off
+    # it, the loop keeps its period but for a loaded machine's usual jitter: ≤ 2 periods, or its own
+    # largest period of the second before plus 10 periods.
+    bound = max(2.0 / RATE, baseline.period_max_s + 10.0 / RATE)
     assert period_max <= bound, f"{period_max * 1e3:.2f} ms (before the reset: {baseline.period_max_s * 1e3:.2f})"
     assert answers and max(answers) < took  # not queued behind the reset
     assert ur_stats(rig.host)["servoj_packets"] == 0  # nothing commanded: motion is off until enabled

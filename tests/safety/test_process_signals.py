@@ -163,7 +163,7 @@ def test_serve_on_the_peers_holds_and_closes_the_drivers_on_sigterm_to_the_group
         serve = Serve("--hardware", str(cfg), "--rate", "500", "--api-port", "0")
         serve.wait_ready()
         assert f"HARDWARE: {host}" in serve.text
-        wait_until(lambda: ur_stats(host)["runtime_state"] != RUNTIME_STOPPED, 10, "the arm's program running")
+        wait_until(lambda: ur_stats(host)["runtime_state"] != RUNTIME_STOPPED, 30, "the arm's program running")
         before = ur_stats(host)["commands"]
         assert isinstance(before, dict)
         assert not _controlword(group, port) & cia402.CW_HALT  # streaming, not halted

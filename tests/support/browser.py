@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ from workstation.core.types import FloatArray
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 #: The init script that remembers viser's websocket worker as ``window.__viserWorker``.
 VISER_HOOK = Path(__file__).with_name("viser_hook.js").read_text(encoding="utf-8")
+_A_CANVAS_DRAWN = "() => [...document.querySelectorAll('canvas')].some(c => c.width > 0 && c.height > 0)"
 
 
 def open_viser_page(
@@ -38,7 +40,9 @@ def open_viser_page(
     for script in init_scripts:
         page.add_init_script(script)
     page.goto(url)
-    page.wait_for_selector("canvas", timeout=timeout_ms)
+    # The 3D canvas drawn at a size; not ``wait_for_selector("canvas")``, which may pick the live
+    # plot's 0 × 0 canvas when both exist by then (a slow page) and wait on it until it times out.
+    page.wait_for_function(_A_CANVAS_DRAWN, timeout=timeout_ms, polling=100)
     page.get_by_role("button", name="Take control" if control else "E-STOP").wait_for(timeout=timeout_ms)
     if not page.evaluate("() => window.__viserWorker !== undefined"):
         raise RuntimeError("viser's websocket worker was not found in the page")
@@ -84,19 +88,33 @@ def click_button(page: Any, name: str) -> None:
 
 
 def take_control_and_enable(page: Any, service: Any) -> str:
-    """Take control and enable motion through the page's GUI; returns the holder's id."""
-    click_button(page, "Take control")
-    wait_until(lambda: service.holder is not None, 20, "the lease", page)
+    """Take control and enable motion through the page's GUI; returns the holder's id.
+
+    A software-rendered page on a loaded machine may take its time to show the lease's controls:
+    a click that came before the box was enabled did nothing, so the box is clicked again while
+    the service is not enabled and the page shows it unticked (never a tick of a ticked box)."""
+    page.get_by_role("button", name="Take control", exact=True).click(timeout=60_000, no_wait_after=True)
+    wait_until(lambda: service.holder is not None, 30, "the lease", page)
     holder = str(service.holder)
-    # A click, not ``check()``: the box shows the server's state, which a loaded machine sends back
-    # later than Playwright's check looks (it then fails with "did not change its state").
-    page.get_by_role("checkbox").first.click()
+    box = page.get_by_role("checkbox").first
 
     def seen() -> str:
         s = service.snapshot()
-        return f"enabled {s.enabled}, holder {s.holder}, stop_reason {s.stop_reason!r}, fault {s.fault!r}"
+        return (
+            f"enabled {s.enabled}, estop {s.estop}, holder {s.holder}, stop_reason {s.stop_reason!r}, "
+            f"fault {s.fault!r}, box ticked {box.is_checked()}"
+        )
 
-    wait_until(lambda: service.snapshot().enabled, 20, "motion enabled", page, state=seen)
+    # A click, not ``check()``: the box shows the server's state, which a loaded machine sends back
+    # later than Playwright's check looks (it then fails with "did not change its state").
+    deadline = time.monotonic() + 40.0
+    while not service.snapshot().enabled:
+        if not box.is_checked():
+            box.click(timeout=30_000, no_wait_after=True)
+        with contextlib.suppress(AssertionError):
+            wait_until(lambda: service.snapshot().enabled, 5, "motion enabled", page)
+        if time.monotonic() > deadline:
+            raise AssertionError(f"motion not enabled through the page after 40 s; last seen: {seen()}")
     return holder
 
 
