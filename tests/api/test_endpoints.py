@@ -12,6 +12,7 @@ import pytest
 
 from tests.api.conftest import LEASE_TIMEOUT_S, Live
 from tests.support.browser import holder_kept_alive
+from tests.support.wait import wait_until
 
 A = "alice"
 B = "bob"
@@ -248,18 +249,18 @@ def test_target_moves_the_tip_with_the_rcm_held(api: Live) -> None:
 
 def test_path_through_rest_is_followed_by_the_simulated_robot(api: Live) -> None:
     _take(api, A)
-    assert api.call("POST", "/enable", client=A).status == 200
-    tip, u, v = _side(api)
-    square = [tip + 0.002 * (a * u + b * v) for a, b in [(1, 1), (-1, 1), (-1, -1), (1, -1)]]
-    r = api.call(
-        "POST", "/paths", {"points_m": [p.tolist() for p in square], "speed_m_s": 0.01, "closed": True}, client=A
-    )
-    assert r.status == 201, r.body
-    pid = r.body["id"]
-    assert r.body["state"] == "approaching" and r.body["length_m"] == pytest.approx(0.016)
-    errors, rcm, seen, indices = [], [], set(), []
-    t0 = time.monotonic()
-    with api.keep_alive(A):
+    with api.keep_alive(A):  # from the lease on: the POST's workspace check may outlast the deadman
+        assert api.call("POST", "/enable", client=A).status == 200
+        tip, u, v = _side(api)
+        square = [tip + 0.002 * (a * u + b * v) for a, b in [(1, 1), (-1, 1), (-1, -1), (1, -1)]]
+        r = api.call(
+            "POST", "/paths", {"points_m": [p.tolist() for p in square], "speed_m_s": 0.01, "closed": True}, client=A
+        )
+        assert r.status == 201, r.body
+        pid = r.body["id"]
+        assert r.body["state"] == "approaching" and r.body["length_m"] == pytest.approx(0.016)
+        errors, rcm, seen, indices = [], [], set(), []
+        t0 = time.monotonic()
         while time.monotonic() - t0 < 6.0:
             st = api.call("GET", f"/paths/{pid}", client=A).body
             s = api.call("GET", "/state", client=A).body
@@ -279,6 +280,27 @@ def test_path_through_rest_is_followed_by_the_simulated_robot(api: Live) -> None
     s = api.call("GET", "/state", client=A).body
     assert np.linalg.norm(np.asarray(s["reference_m"]) - square[0]) < 1e-9  # closed: back at the start
     assert api.call("DELETE", f"/paths/{pid}", client=A).body["state"] == "done"  # ended: as is
+
+
+def test_a_path_posted_while_disabled_waits_and_runs_on_enable(api: Live) -> None:
+    _take(api, A)
+    tip, u, _ = _side(api)
+    ref0 = np.asarray(api.call("GET", "/state", client=A).body["reference_m"])
+    pts = [(tip + 0.001 * u).tolist(), (tip + 0.002 * u).tolist()]
+    r = api.call("POST", "/paths", {"points_m": pts, "speed_m_s": 0.01}, client=A)
+    assert r.status == 201 and r.body["state"] == "waiting" and r.body["fraction"] == 0.0, r.body
+    time.sleep(0.3)
+    st = api.call("GET", f"/paths/{r.body['id']}", client=A).body
+    assert st["state"] == "waiting", st  # nothing moves until the holder enables
+    assert np.linalg.norm(np.asarray(api.call("GET", "/state", client=A).body["reference_m"]) - ref0) < 1e-9
+    with api.keep_alive(A):
+        assert api.call("POST", "/enable", client=A).status == 200
+        st = wait_until(
+            lambda: (b := api.call("GET", f"/paths/{r.body['id']}", client=A).body)["state"] == "done" and b,
+            10,
+            "the path done after the enable",
+        )
+    assert st["fraction"] == 1.0
 
 
 def test_delete_path_cancels_and_holds(api: Live) -> None:

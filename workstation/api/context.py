@@ -205,11 +205,11 @@ class ApiContext:
             state, fraction = outcome
         else:
             snap = self.service.snapshot()
-            if snap.path_id == path_id:
-                fraction = snap.path_progress
+            fraction = snap.path_progress if snap.path_id == path_id else 0.0  # else not picked up yet
+            if not snap.enabled:  # posted while disabled: it runs when the holder enables motion
+                state = "waiting"
+            else:
                 state = "running" if fraction > 0 else "approaching"
-            else:  # posted, not yet picked up by the loop
-                state, fraction = "approaching", 0.0
         fraction = min(max(float(fraction), 0.0), 1.0)
         line = meta.line
         return PathStatus(

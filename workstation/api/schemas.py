@@ -132,7 +132,8 @@ class TargetOut(_Out):
 class PathStatus(_Out):
     """Progress of a posted path.
 
-    ``state``: ``approaching`` (posted, moving to its first point), ``running``, ``done`` (ran to
+    ``state``: ``waiting`` (posted while motion is disabled: it starts when the holder enables
+    motion), ``approaching`` (moving to its first point), ``running``, ``done`` (ran to
     its end; the tip holds there), ``stopped`` (cancelled, replaced by another target or path,
     or stopped by disable / e-stop / release: the tip holds where it was).
     """
@@ -140,7 +141,7 @@ class PathStatus(_Out):
     id: int = Field(description="path id")
     index: int = Field(description="segment being followed: 0 = points_m[0] → points_m[1]")
     fraction: float = Field(ge=0.0, le=1.0, description="fraction of the path's length done")
-    state: Literal["approaching", "running", "done", "stopped"]
+    state: Literal["waiting", "approaching", "running", "done", "stopped"]
     length_m: float = Field(description="path length [m] (with the closing segment if closed)")
     speed_m_s: float = Field(description="tip speed along the path [m/s]")
 

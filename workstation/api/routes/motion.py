@@ -85,7 +85,7 @@ def router(ctx: ApiContext) -> APIRouter:
     def delete_path(path_id: PathId, cid: Client) -> PathStatus:
         """Cancel a path: the tip holds where it is (an ended path's status is returned as is)."""
         status = ctx.path_status(path_id)
-        if status.state in ("approaching", "running"):
+        if status.state in ("waiting", "approaching", "running"):
             service.stop_path(cid)
             status = ctx.path_status(path_id)
         return status
