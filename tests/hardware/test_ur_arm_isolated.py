@@ -4,8 +4,8 @@ ur_rtde 1.6.5 can crash the interpreter (SIGSEGV inside the library) when its co
 disappears mid-stream; in the workstation the driver lives in the control process,
 whose death the workstation reports, but here a crash would take the whole test session down
 with it. So the cases run in a child pytest: their failures fail this test with the child's
-report, and a crash of the library is reported as such, rerunning the cases once to tell a
-library crash (reported, then rerun, at most twice) from a reproducible one (fails).
+report, and a crash of the library is reported as such and the cases rerun (``RERUNS`` at most),
+to tell a library crash from a reproducible failure (which fails at once).
 
 The reset after a silent link runs on its own: the driver must stop ur_rtde's receive threads
 before it reconnects (without that, the library crashed or hung in 3 of 4 runs); a hang fails it
@@ -25,6 +25,9 @@ CASES = Path(__file__).with_name("ur_arm_cases.py")
 
 
 STRICT = "silent_link"  # the case of the reset after a silent link: no crash tolerated
+#: Reruns of the other cases after a library crash (ur_rtde's own reconnect loop, docs/hardware.md);
+#: every crash is reported as a warning with its frames.
+RERUNS = 4
 
 
 def _run(select: str = f"not {STRICT}", timeout_s: float = 600) -> subprocess.CompletedProcess[str]:
@@ -38,7 +41,7 @@ def _crashed(r: subprocess.CompletedProcess[str]) -> bool:
 
 def test_ur_rtde_driver_cases() -> None:
     r = _run()
-    for _ in range(2):  # a library crash is reported and rerun (twice at most); a real failure fails
+    for _ in range(RERUNS):  # a library crash is reported and rerun; a real failure fails at once
         if not _crashed(r):
             break
         # faulthandler's stacks name the case and the driver's line: keep those frames

@@ -7,6 +7,7 @@ process. Ports 30004/29999/30003 are fixed: every peer gets its own address 127.
 
 from __future__ import annotations
 
+import itertools
 import json
 import select
 import socket
@@ -24,10 +25,16 @@ PORTS = (30004, 29999, 30003)
 START_TIMEOUT_S = 10.0
 
 
+_NEXT = itertools.count()
+
+
 def free_loopback(exclude: set[str]) -> str:
-    """A loopback address where none of the UR ports is bound."""
-    for n in range(1, 255):
-        host = f"127.0.51.{n}"
+    """A loopback address where none of the UR ports is bound, a new one each call (round the
+    254): a ur_rtde call of an earlier test that is still stuck on its dead controller reconnects
+    when that controller's sockets go, and must not find the next test's peer at the address."""
+    start = next(_NEXT)
+    for k in range(254):
+        host = f"127.0.51.{1 + (start + k) % 254}"
         if host in exclude:
             continue
         socks = []
