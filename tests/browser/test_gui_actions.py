@@ -68,14 +68,22 @@ def test_a_click_on_the_lesion_places_the_target_there(page: Any, workstation: A
 
 def test_run_and_stop_the_lesion_path_from_the_panel(page: Any, workstation: Any) -> None:
     svc = workstation.service
-    click_button(page, "Run lesion path")
-    wait_until(lambda: svc.snapshot().mode == "path" and svc.snapshot().path_id > 0, 20, "the path running", page)
-    pid = svc.snapshot().path_id
-    page.wait_for_timeout(500)
-    click_button(page, "Stop path")
-    wait_until(lambda: svc.path_outcome(pid) is not None, 20, "the path stopped", page)
-    outcome = svc.path_outcome(pid)
-    assert outcome is not None and outcome[0] == "stopped"
+    for attempt in range(3):
+        click_button(page, "Run lesion path")
+        wait_until(lambda: svc.snapshot().mode == "path" and svc.snapshot().path_id > 0, 20, "the path running", page)
+        pid = svc.snapshot().path_id
+        page.wait_for_timeout(500)
+        click_button(page, "Stop path")
+        wait_until(lambda p=pid: svc.path_outcome(p) is not None, 30, "the path stopped", page)
+        outcome = svc.path_outcome(pid)
+        assert outcome is not None
+        if outcome[0] != "done" or attempt == 2:
+            break
+        # The seed path takes 16 s; a software-rendered page on a loaded machine delivered the
+        # click later than that: the path ran to its end before the stop came. Once more.
+        msg = f"the lesion path ended before the Stop click reached the server (try {attempt + 1})"
+        warnings.warn(msg, stacklevel=1)
+    assert outcome[0] == "stopped", outcome
     assert svc.snapshot().path_id == 0 and svc.snapshot().enabled
 
 

@@ -84,7 +84,7 @@ def drag_gizmo(page: Any, position_m: FloatArray, owner: int | str = "") -> None
 
 def click_button(page: Any, name: str) -> None:
     """Click the GUI button labelled exactly ``name``."""
-    page.get_by_role("button", name=name, exact=True).click()
+    page.get_by_role("button", name=name, exact=True).click(timeout=60_000, no_wait_after=True)
 
 
 def take_control_and_enable(page: Any, service: Any) -> str:
