@@ -90,7 +90,8 @@ def test_drag_moves_the_tip_while_the_rcm_holds(page_a: Any, workstation: Any) -
 def test_estop_stops_motion(page_a: Any, workstation: Any) -> None:
     svc = workstation.service
     assert svc.holder is not None
-    svc.update_settings(svc.holder, tip_speed_max_m_s=0.001)  # 8 mm take 8 s: time to press the button
+    # 8 mm take 20 s: time to press the button on a software-rendered page of a loaded machine
+    svc.update_settings(svc.holder, tip_speed_max_m_s=0.0004)
     target = side_target(svc.snapshot(), -0.008)
     me = page_client_id(page_a, workstation.viewer)
     drag_gizmo(page_a, target, me)

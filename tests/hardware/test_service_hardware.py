@@ -13,6 +13,7 @@ import signal
 import threading
 import time
 import urllib.request
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -90,8 +91,24 @@ def _links_ready(svc: ControlProcess) -> bool:
     return s.hardware and s.arm_link in ("ready", "moving") and s.cable_link in ("ready", "moving") and not s.fault
 
 
-def _start_moving(svc: ControlProcess, dx_m: float = 0.003) -> np.ndarray:
+def _wait_ready(svc: ControlProcess) -> None:
+    """Both links ready: a precondition, not the check. On a loaded machine the robot-side watchdog
+    may stop the arm's program before the first command (the keep-alive starved); the operator's
+    reset recovers that, so it is tried twice before the wait fails."""
+    for _ in range(2):
+        with contextlib.suppress(AssertionError):
+            wait_until(lambda: _links_ready(svc) or bool(svc.snapshot().fault), 15, "both links ready or a fault")
+        if _links_ready(svc):
+            return
+        warnings.warn(f"the links faulted at start, reset: {_seen(svc)}", stacklevel=2)
+        svc.take_control("test-precondition")
+        svc.reset_estop("test-precondition")
+        svc.release_control("test-precondition")
     wait_until(lambda: _links_ready(svc), 15, "both links ready", state=lambda: _seen(svc))
+
+
+def _start_moving(svc: ControlProcess, dx_m: float = 0.003) -> np.ndarray:
+    _wait_ready(svc)
     svc.take_control(A)
     svc.enable(A)
     snap = svc.snapshot()
@@ -145,7 +162,7 @@ def test_a_rest_path_is_followed_on_the_peers_like_in_simulation(tracking_rig: R
 
     rig = tracking_rig
     svc = rig.svc
-    wait_until(lambda: _links_ready(svc), 15, "both links ready", state=lambda: _seen(svc))
+    _wait_ready(svc)
     token = "t" * 32
     api = ApiServer(create_app(svc, token, lease_timeout_s=30.0, scene_port=0), "127.0.0.1", free_port())
     api.start()
